@@ -1,0 +1,392 @@
+"""Fibre integration: cube -> row-stacked spectra (RSS), lazily, channel block by block.
+
+The aperture operator ``A`` (fibre x pixel, :mod:`scipy.sparse`) is built once
+per observation from the design, the cube's angular pixel scale and its field
+centre, optionally with the seeing folded in (DESIGN §2).  It is applied to
+channel blocks with :func:`xarray.apply_ufunc` (``dask="parallelized"``); the
+matrix enters the dask graph once.  When the seeing varies with wavelength,
+the fibre aperture patches enter the graph instead and each block's task
+folds in the kernel at that block's wavelengths.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+import xarray as xr
+
+from . import __version__
+from ._validate import one_of
+from .errors import GeometryError, ValidationError
+from .kernels.operators import aperture_matrix, aperture_patches_on_grid, apply_rows, apply_rows_variance
+from .kernels.overlap import OVERLAP_METHODS, patches_to_csr
+from .placement import Placement
+
+__all__ = ["FibreOperator", "fibre_operator", "observe_fibres", "fibre_table", "cube_pixel_scale_arcsec"]
+
+_OUTSIDE_POLICIES = ("raise", "mask")
+
+
+def fibre_table(design: Any, *, seed: Any = None) -> xr.Dataset:
+    """The fibres of every exposure as a Dataset (dim ``fibre``).
+
+    ``design`` is an :class:`~rifs_xr.designs.IFUDesign` (its ``fibres(seed)``
+    is used) or a Dataset with ``x``, ``y`` (arcsec), ``core_diameter``
+    (arcsec) and ``exposure`` per fibre.
+    """
+    if hasattr(design, "fibres") and callable(design.fibres):
+        table = design.fibres(seed=seed)
+    elif isinstance(design, xr.Dataset):
+        table = design
+    else:
+        raise ValidationError(
+            f"design must be an IFUDesign or a fibre Dataset, got {type(design).__name__};"
+            " use rifs_xr.IFUDesign.manga('N127') or IFUDesign.from_positions(...)"
+        )
+    missing = [name for name in ("x", "y", "core_diameter") if name not in table.variables]
+    if missing:
+        raise ValidationError(f"the fibre table lacks {missing}; it needs x, y, core_diameter per fibre (arcsec)")
+    if table.sizes.get("fibre", 0) == 0:
+        raise ValidationError("the design has no fibres")
+    if "exposure" not in table.variables:
+        table = table.assign_coords(exposure=("fibre", np.zeros(table.sizes["fibre"], dtype=int)))
+    diam = np.asarray(table["core_diameter"].values, dtype=float)
+    if not np.all(np.isfinite(diam)) or np.any(diam <= 0):
+        bad = np.flatnonzero(~(np.isfinite(diam) & (diam > 0)))
+        raise ValidationError(f"core_diameter must be > 0 arcsec; fibres {bad[:10].tolist()} have {diam[bad[:10]].tolist()}")
+    return table
+
+
+def cube_pixel_scale_arcsec(cube: xr.Dataset, placement: Placement | None) -> float:
+    """Angular pixel scale of a cube: from the placement (kpc cubes) or the cube itself (arcsec cubes)."""
+    if "pixel_scale_arcsec" in cube.attrs and placement is None:
+        return float(cube.attrs["pixel_scale_arcsec"])
+    if "spaxel_arcsec" in cube.attrs and placement is None:
+        return float(cube.attrs["spaxel_arcsec"])
+    if placement is None:
+        raise ValidationError(
+            "the cube's pixels are in kpc, so a redshift is needed to place it on the sky: pass redshift="
+        )
+    if "pixel_scale_kpc" not in cube.attrs:
+        raise ValidationError("the cube has no pixel_scale_kpc attribute; open it with rifs_xr.open_cube")
+    return placement.arcsec_per_pixel(cube.attrs["pixel_scale_kpc"])
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FibreOperator:
+    """The sparse aperture operator of one observation.
+
+    Attributes
+    ----------
+    matrix : scipy.sparse.csr_matrix, shape (n_fibre, ny * nx)
+        ``rss[:, c] = matrix @ cube[c].ravel()`` (seeing folded in when ``seeing_fused``).
+    coverage : ndarray, shape (n_fibre,)
+        Fraction of each fibre core that lies on the cube.
+    shape : (ny, nx)
+        Cube grid.
+    pixel_scale_arcsec : float
+        Cube pixel size on the sky.
+    overlap : str
+        ``"exact"`` or ``"subsample"``.
+    seeing_fused : bool
+        Whether the PSF is folded into ``matrix``.
+    """
+
+    matrix: sp.csr_matrix
+    coverage: np.ndarray
+    shape: tuple[int, int]
+    pixel_scale_arcsec: float
+    overlap: str
+    seeing_fused: bool
+
+    def apply(self, block: np.ndarray) -> np.ndarray:
+        """``(n_channel, ny, nx)`` block -> ``(n_channel, n_fibre)`` fibre values."""
+        return apply_rows(self.matrix, block)
+
+
+def _fibre_pixels(table: xr.Dataset, shape: tuple[int, int], scale_arcsec: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ny, nx = shape
+    x = nx / 2 + np.asarray(table["x"].values, float) / scale_arcsec
+    y = ny / 2 + np.asarray(table["y"].values, float) / scale_arcsec
+    r = np.asarray(table["core_diameter"].values, float) / 2 / scale_arcsec
+    return x, y, r
+
+
+def _check_outside(coverage: np.ndarray, table: xr.Dataset, outside: str) -> np.ndarray:
+    lost = coverage <= 0
+    if np.any(lost) and outside == "raise":
+        ids = np.asarray(table["fibre"].values if "fibre" in table.coords else np.arange(coverage.size))[lost]
+        raise GeometryError(
+            f"{int(lost.sum())} fibres lie entirely outside the cube (fibre ids {ids[:20].tolist()}"
+            f"{' ...' if ids.size > 20 else ''}); use a larger cube or a lower redshift, or pass outside='mask'"
+        )
+    return lost
+
+
+def fibre_operator(
+    design: Any,
+    *,
+    shape: tuple[int, int],
+    pixel_scale_arcsec: float,
+    overlap: str = "exact",
+    kernel: np.ndarray | None = None,
+    outside: str = "raise",
+    seed: Any = None,
+) -> FibreOperator:
+    """Build the aperture operator of a design on a cube grid.
+
+    Parameters
+    ----------
+    design : IFUDesign or xarray.Dataset
+        The fibres of every exposure (see :func:`fibre_table`).
+    shape : (ny, nx)
+        Cube grid shape in pixels.
+    pixel_scale_arcsec : float
+        Cube pixel size, in arcsec.
+    overlap : {"exact", "subsample"}
+        Exact circle-pixel areas, or the paper's subsampled rule.
+    kernel : ndarray, optional
+        PSF kernel at the cube's pixel scale, folded into the operator.
+    outside : {"raise", "mask"}
+        What to do with fibres entirely outside the cube.
+    seed : int or numpy.random.Generator, optional
+        Seed of the design's astrometric jitter.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> fibres = xr.Dataset({"x": ("fibre", [0.0]), "y": ("fibre", [0.0]), "core_diameter": ("fibre", [2.0])})
+    >>> op = fibre_operator(fibres, shape=(20, 20), pixel_scale_arcsec=0.25)
+    >>> round(float(op.matrix.sum()) * 0.25**2, 10) == round(np.pi, 10)
+    True
+    """
+    method = one_of("overlap", overlap, OVERLAP_METHODS)
+    policy = one_of("outside", outside, _OUTSIDE_POLICIES)
+    table = fibre_table(design, seed=seed)
+    x, y, r = _fibre_pixels(table, shape, pixel_scale_arcsec)
+    matrix, coverage = aperture_matrix(x, y, r, shape, method=method, kernel=kernel)
+    _check_outside(coverage, table, policy)
+    return FibreOperator(
+        matrix=matrix,
+        coverage=coverage,
+        shape=tuple(shape),
+        pixel_scale_arcsec=float(pixel_scale_arcsec),
+        overlap=method,
+        seeing_fused=kernel is not None,
+    )
+
+
+def _block_matrix(wavelength: np.ndarray, *, patches, seeing, scale_arcsec, shape) -> sp.csr_matrix:
+    """Operator for one channel block under wavelength-dependent seeing (built inside the block's task)."""
+    from scipy.signal import fftconvolve
+
+    row0, col0, weights = patches
+    kernel = seeing.kernel(scale_arcsec, wavelength_angstrom=float(np.mean(wavelength)))
+    half = kernel.shape[0] // 2
+    fused = fftconvolve(weights, kernel[::-1, ::-1][None], mode="full", axes=(1, 2))
+    matrix, _ = patches_to_csr(row0 - half, col0 - half, fused, shape)
+    return matrix
+
+
+def _apply_matrix(block: np.ndarray, *, matrix: sp.csr_matrix) -> np.ndarray:
+    return apply_rows(matrix, block)
+
+
+def _apply_block_varying(block: np.ndarray, wavelength: np.ndarray, *, square: bool, **kw) -> np.ndarray:
+    matrix = _block_matrix(wavelength, **kw)
+    return apply_rows_variance(matrix, block) if square else apply_rows(matrix, block)
+
+
+def observe_fibres(
+    cube: xr.Dataset,
+    design: Any,
+    *,
+    redshift: float | None = None,
+    placement: Placement | None = None,
+    cosmology: Any = None,
+    seeing: Any = None,
+    overlap: str = "exact",
+    outside: str = "raise",
+    seed: Any = None,
+    seeing_tolerance: float = 0.01,
+) -> xr.Dataset:
+    """Integrate a cube through the fibres of a design: the row-stacked spectra.
+
+    Parameters
+    ----------
+    cube : xarray.Dataset
+        A cube from :func:`rifs_xr.open_cube` (pixels in kpc) or an observed
+        cube with ``pixel_scale_arcsec``/``spaxel_arcsec`` in its attrs.
+    design : IFUDesign or xarray.Dataset
+        The fibres of every exposure.
+    redshift : float, optional
+        Source redshift (> 0); places a kpc cube on the sky.
+    placement : Placement, optional
+        Alternative to ``redshift``/``cosmology``.
+    cosmology : astropy.cosmology.Cosmology, optional
+        Default Planck 2015.
+    seeing : Seeing, float or None
+        PSF folded into the fibre operator (a float is a MaNGA double-Gaussian
+        FWHM in arcsec at 5400 Angstrom); None for no seeing.
+    overlap : {"exact", "subsample"}
+        Circle-pixel overlap rule.
+    outside : {"raise", "mask"}
+        Fibres entirely outside the cube raise a :class:`GeometryError`
+        naming them, or are kept with NaN flux.
+    seed : int, optional
+        Seed of the design's astrometric jitter.
+    seeing_tolerance : float
+        For wavelength-dependent seeing: maximum relative FWHM variation
+        inside one channel block (default 1%).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``flux (fibre, channel)`` (+ ``ivar`` when the cube has variance or
+        ivar: ``V_fibre = sum_p A**2 V_p``; + ``mask`` when the cube has a
+        mask: True where the fibre touches a masked pixel), coords
+        ``fibre``, ``exposure``, ``x``, ``y`` (arcsec), ``core_diameter``
+        (arcsec), ``coverage``.  Output dtype follows the input (float32 in,
+        float32 out; computed in float64).
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> from rifs_xr.cube import open_cube
+    >>> cube = open_cube(np.ones((3, 40, 40)), channel=[0, 1, 2], channel_units="km/s", pixel_scale_kpc=0.25)
+    >>> fibres = xr.Dataset({"x": ("fibre", [0.0, 2.5]), "y": ("fibre", [0.0, 0.0]),
+    ...                      "core_diameter": ("fibre", [2.0, 2.0])})
+    >>> rss = observe_fibres(cube, fibres, redshift=0.03)
+    >>> rss.flux.dims, rss.sizes["fibre"]
+    (('fibre', 'channel'), 2)
+    """
+    from .seeing import as_seeing
+
+    if placement is None and redshift is not None:
+        placement = Placement(redshift=redshift, cosmology=cosmology)
+    scale = cube_pixel_scale_arcsec(cube, placement)
+    table = fibre_table(design, seed=seed)
+    method = one_of("overlap", overlap, OVERLAP_METHODS)
+    policy = one_of("outside", outside, _OUTSIDE_POLICIES)
+    psf = as_seeing(seeing)
+    shape = (cube.sizes["y"], cube.sizes["x"])
+    if placement is not None and "pixel_scale_kpc" in cube.attrs:
+        placement.check_cube_size(max(shape), cube.attrs["pixel_scale_kpc"], float(np.min(table["core_diameter"].values)))
+    channel_type = cube.attrs.get("channel_type")
+    varying = psf is not None and getattr(psf, "wavelength_dependent", False)
+    if varying and channel_type != "wavelength":
+        raise ValidationError(
+            f"wavelength-dependent seeing needs a wavelength cube; this cube's channel axis is {channel_type!r}"
+        )
+    x, y, r = _fibre_pixels(table, shape, scale)
+    flux = cube["flux"]
+    n_fibre = table.sizes["fibre"]
+    gufunc = {"output_sizes": {"fibre": n_fibre}}
+    out_dtype = flux.dtype if np.issubdtype(flux.dtype, np.floating) else np.float64
+
+    if varying:
+        patches = aperture_patches_on_grid(x, y, r, shape, method=method)
+        coverage = np.divide(patches[2].sum(axis=(1, 2)), patches[3], out=np.zeros(n_fibre), where=patches[3] > 0)
+        lost = _check_outside(coverage, table, policy)
+        blocks = psf.channel_blocks(cube["channel"].values, tolerance=seeing_tolerance)
+        chunks = _intersect_chunks(flux.chunks[0] if flux.chunks else (flux.sizes["channel"],), blocks)
+        flux = flux.chunk({"channel": chunks})
+        wave = cube["channel"].chunk({"channel": chunks})
+        kwargs = {"patches": patches[:3], "seeing": psf, "scale_arcsec": scale, "shape": shape}
+
+        def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
+            return xr.apply_ufunc(
+                _apply_block_varying, data.chunk({"channel": chunks}), wave, kwargs={**kwargs, "square": square},
+                input_core_dims=[["y", "x"], []], output_core_dims=[["fibre"]],
+                dask="parallelized", output_dtypes=[np.float64], dask_gufunc_kwargs=gufunc,
+            )
+
+        seeing_mode = "fused per channel block"
+    else:
+        kernel = psf.kernel(scale) if psf is not None else None
+        matrix, coverage = aperture_matrix(x, y, r, shape, method=method, kernel=kernel)
+        lost = _check_outside(coverage, table, policy)
+        squared = None
+
+        def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
+            nonlocal squared
+            op = matrix
+            if square:
+                if squared is None:
+                    squared = matrix.multiply(matrix).tocsr()
+                op = squared
+            return xr.apply_ufunc(
+                _apply_matrix, data, kwargs={"matrix": op}, input_core_dims=[["y", "x"]], output_core_dims=[["fibre"]],
+                dask="parallelized", output_dtypes=[np.float64], dask_gufunc_kwargs=gufunc,
+            )
+
+        seeing_mode = "fused" if psf is not None else "none"
+
+    fibre_flux = apply(flux).transpose("fibre", "channel")
+    if np.any(lost):
+        fibre_flux = fibre_flux.where(~xr.DataArray(lost, dims="fibre"))
+    data_vars: dict[str, Any] = {"flux": fibre_flux.astype(out_dtype)}
+    variance = None
+    if "variance" in cube:
+        variance = cube["variance"]
+    elif "ivar" in cube:
+        ivar_in = cube["ivar"]
+        variance = xr.where(ivar_in > 0, 1.0 / ivar_in.where(ivar_in > 0), 0.0)
+    if variance is not None:
+        fibre_var = apply(variance, square=True).transpose("fibre", "channel")
+        ivar = xr.where(fibre_var > 0, 1.0 / fibre_var.where(fibre_var > 0), 0.0)
+        if np.any(lost):
+            ivar = ivar.where(~xr.DataArray(lost, dims="fibre"), 0.0)
+        data_vars["ivar"] = ivar.astype(out_dtype)
+    if "mask" in cube:
+        touched = apply(cube["mask"].astype(np.float64)).transpose("fibre", "channel")
+        data_vars["mask"] = touched > 0
+
+    coords = {
+        "fibre": ("fibre", np.arange(n_fibre)),
+        "channel": cube["channel"],
+        "coverage": ("fibre", coverage, {"long_name": "fraction of the fibre core on the cube"}),
+    }
+    for name in table.variables:
+        if name == "fibre" or name in coords:
+            continue
+        if table[name].dims == ("fibre",):
+            coords[name] = ("fibre", table[name].values, dict(table[name].attrs))
+    attrs: dict[str, Any] = {
+        "product": "rss",
+        "channel_type": cube.attrs.get("channel_type"),
+        "channel_units": cube.attrs.get("channel_units"),
+        "input_pixel_scale_arcsec": scale,
+        "overlap": method,
+        "outside_policy": policy,
+        "seeing": seeing_mode,
+        "rifs_xr_version": __version__,
+    }
+    if placement is not None:
+        attrs.update(placement.to_attrs())
+    if psf is not None:
+        attrs.update(psf.to_attrs())
+    if hasattr(design, "to_attrs"):
+        attrs.update({f"design_{k}": v for k, v in design.to_attrs().items()})
+    if seed is not None and isinstance(seed, (int, np.integer)):
+        attrs["design_seed"] = int(seed)
+    for key in ("galaxy_id", "r_half_kpc", "source", "pixel_scale_kpc"):
+        if key in cube.attrs:
+            attrs[f"input_{key}" if key != "galaxy_id" else key] = cube.attrs[key]
+    rss = xr.Dataset(data_vars, coords=coords, attrs={k: v for k, v in attrs.items() if v is not None})
+    for name in ("x", "y", "core_diameter"):
+        rss[name].attrs.setdefault("units", "arcsec")
+    return rss
+
+
+def _intersect_chunks(chunks: tuple[int, ...], blocks: list[slice]) -> tuple[int, ...]:
+    """Chunk sizes whose boundaries are the union of the memory chunks' and the seeing blocks'."""
+    edges = set(np.cumsum((0,) + tuple(chunks)).tolist())
+    for block in blocks:
+        edges.add(int(block.start))
+        edges.add(int(block.stop))
+    ordered = sorted(edges)
+    return tuple(int(b - a) for a, b in zip(ordered[:-1], ordered[1:]) if b > a)

@@ -1,0 +1,220 @@
+"""Fibre aperture operators: exact overlaps, the paper's subsampled rule, observe_fibres."""
+
+from __future__ import annotations
+
+import dask
+import numpy as np
+import pytest
+import xarray as xr
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rifs_xr.cube import open_cube
+from rifs_xr.errors import GeometryError, ValidationError
+from rifs_xr.fibres import fibre_operator, observe_fibres
+from rifs_xr.kernels.operators import aperture_matrix, convolve_block
+from rifs_xr.kernels.overlap import circle_pixel_patches, disc_quadrant_area, patches_to_csr
+
+
+def paper_rule_weights(xc, yc, diameter, shape):
+    """The paper's subsampled rule, written out the slow, obvious way (one fibre, one pixel at a time)."""
+    ny, nx = shape
+    r = diameter / 2
+    f = max(int(100 / diameter), 1)
+    out = np.zeros(shape)
+    for i in range(ny):
+        for j in range(nx):
+            # pixels of the rectangle touched by the core
+            if not (abs(j + 0.5 - xc) < r + 0.5 and abs(i + 0.5 - yc) < r + 0.5):
+                continue
+            count = 0
+            for a in range(f):
+                for b in range(f):
+                    sx = j * f + b + 0.5 - xc * f
+                    sy = i * f + a + 0.5 - yc * f
+                    if np.sqrt(sx * sx + sy * sy) < r * f:
+                        count += 1
+            out[i, j] = count / f**2
+    return out
+
+
+def brute_force_overlap(xc, yc, r, i, j, n=1200):
+    s = (np.arange(n) + 0.5) / n
+    xx, yy = np.meshgrid(j + s, i + s)
+    return np.mean((xx - xc) ** 2 + (yy - yc) ** 2 < r * r)
+
+
+def test_subsample_rule_matches_slow_reference():
+    rng = np.random.default_rng(3)
+    shape = (16, 18)
+    x = rng.uniform(-1.0, 19.0, 6)  # some fibres hang over the edges
+    y = rng.uniform(-1.0, 17.0, 6)
+    diameters = np.array([6.07, 6.07, 3.3, 9.9, 6.07, 12.5])
+    matrix, _ = aperture_matrix(x, y, diameters / 2, shape, method="subsample")
+    for k in range(x.size):
+        expected = paper_rule_weights(x[k], y[k], diameters[k], shape)
+        np.testing.assert_allclose(matrix[k].toarray().reshape(shape), expected, rtol=0, atol=1e-12)
+
+
+def test_exact_overlap_matches_brute_force_integration():
+    rng = np.random.default_rng(5)
+    xc, yc, r = 4.3, 3.71, 2.2
+    row0, col0, patches = circle_pixel_patches([xc], [yc], [r])
+    for _ in range(6):
+        a, b = rng.integers(0, patches.shape[1], 2)
+        expected = brute_force_overlap(xc, yc, r, row0[0] + a, col0[0] + b)
+        assert abs(patches[0, a, b] - expected) < 2e-5
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-3, 3), y=st.floats(-3, 3), r=st.floats(0.05, 7.0),
+)
+def test_exact_weights_sum_to_disc_area(x, y, r):
+    _, _, patches = circle_pixel_patches([x], [y], [r])
+    assert abs(patches.sum() - np.pi * r * r) <= 1e-9 * np.pi * r * r
+    assert patches.min() >= 0 and patches.max() <= 1
+
+
+def test_quadrant_area_limits():
+    assert np.isclose(disc_quadrant_area(0.0, 10.0, 2.0), 2 * np.pi)
+    assert disc_quadrant_area(-3.0, 1.0, 2.0) == 0
+    # the x-axis halves the area left of any vertical line
+    assert np.isclose(disc_quadrant_area(0.7, 0.0, 2.0), 0.5 * disc_quadrant_area(0.7, 10.0, 2.0))
+    # a square inscribed corner: disc of radius sqrt(2) with x < 1, y < 1 misses exactly the cap beyond x=1 and y=1
+    cap = np.pi * 2 / 4 - 1.0  # area of the circular segment beyond the chord x = 1 (r = sqrt 2)
+    assert np.isclose(disc_quadrant_area(1.0, 1.0, np.sqrt(2)), 2 * np.pi - 2 * cap)
+
+
+def test_uniform_sky_gives_brightness_times_core_area():
+    brightness = 3.25
+    shape = (40, 40)
+    x = np.array([20.0, 13.37, 25.5])
+    y = np.array([20.0, 22.1, 17.25])
+    r = np.array([3.1, 3.1, 4.4])
+    matrix, coverage = aperture_matrix(x, y, r, shape)
+    fibre = matrix @ np.full(shape[0] * shape[1], brightness)
+    np.testing.assert_allclose(fibre, brightness * np.pi * r**2, rtol=1e-9)
+    np.testing.assert_allclose(coverage, 1.0, rtol=1e-12)
+    sub, _ = aperture_matrix(x, y, r, shape, method="subsample")
+    np.testing.assert_allclose(sub @ np.full(shape[0] * shape[1], brightness), fibre, rtol=1e-2)
+    # per-pixel agreement too
+    assert abs(sub - matrix).max() < 0.02
+
+
+def test_partial_coverage_and_outside_fibres():
+    cube = open_cube(np.ones((4, 30, 30)), channel=np.arange(4.0), channel_units="km/s", pixel_scale_kpc=0.2)
+    scale = 0.5  # arcsec per pixel, given directly
+    cube.attrs["pixel_scale_arcsec"] = scale
+    half = 15 * scale
+    fibres = xr.Dataset(
+        {
+            "x": ("fibre", [0.0, half, 40.0]),
+            "y": ("fibre", [0.0, 0.0, 0.0]),
+            "core_diameter": ("fibre", [2.0, 2.0, 2.0]),
+        }
+    )
+    with pytest.raises(GeometryError, match=r"fibre ids \[2\]"):
+        observe_fibres(cube, fibres)
+    rss = observe_fibres(cube, fibres, outside="mask")
+    np.testing.assert_allclose(rss.coverage.values, [1.0, 0.5, 0.0], atol=1e-12)
+    values = rss.flux.values
+    assert np.all(np.isnan(values[2]))
+    np.testing.assert_allclose(values[1], 0.5 * np.pi * (1.0 / scale) ** 2, rtol=1e-9)
+
+
+def _cube(n_channel=11, ny=48, nx=44, dtype=np.float64, chunks=4, variance=False):
+    rng = np.random.default_rng(0)
+    data = rng.uniform(0.5, 2.0, (n_channel, ny, nx)).astype(dtype)
+    kw = {"variance": rng.uniform(0.1, 0.3, data.shape).astype(dtype)} if variance else {}
+    return open_cube(data, channel=np.arange(n_channel) * 4.0, channel_units="km s-1", pixel_scale_kpc=0.2, chunks=chunks, **kw)
+
+
+def _fibres():
+    return xr.Dataset(
+        {
+            "x": ("fibre", [0.0, 1.2, -2.0, 2.5]),
+            "y": ("fibre", [0.0, -0.7, 1.5, 2.0]),
+            "core_diameter": ("fibre", [1.984, 1.984, 1.984, 1.6]),
+            "exposure": ("fibre", [0, 0, 1, 1]),
+        }
+    )
+
+
+def test_observe_fibres_is_lazy_and_chunk_invariant():
+    def boom(*args, **kwargs):
+        raise AssertionError("computed while building the graph")
+
+    cube = _cube(chunks=4)
+    with dask.config.set(scheduler=boom):
+        rss = observe_fibres(cube, _fibres(), redshift=0.03, seeing=1.2)
+    assert rss.flux.dims == ("fibre", "channel")
+    assert rss.flux.chunks[1] == (4, 4, 3)
+    whole = observe_fibres(_cube(chunks=11), _fibres(), redshift=0.03, seeing=1.2)
+    np.testing.assert_array_equal(rss.flux.values, whole.flux.values)
+    for name in ("x", "y", "core_diameter", "exposure", "coverage"):
+        assert name in rss.coords
+    assert rss.x.attrs["units"] == "arcsec"
+
+
+def test_matrix_enters_graph_once():
+    import pickle
+
+    import dask.array as da
+
+    from rifs_xr.seeing import Seeing
+
+    lazy = da.ones((40, 48, 44), chunks=(3, 48, 44))
+    cube = open_cube(lazy, channel=np.arange(40.0), channel_units="km/s", pixel_scale_kpc=0.2, chunks=3)
+    seeing = Seeing(fwhm_arcsec=1.5)
+    rss = observe_fibres(cube, _fibres(), redshift=0.03, seeing=seeing)
+    assert rss.flux.data.numblocks[1] == 14
+    scale = rss.attrs["input_pixel_scale_arcsec"]
+    op = fibre_operator(_fibres(), shape=(48, 44), pixel_scale_arcsec=scale, kernel=seeing.kernel(scale))
+    graph_bytes = len(pickle.dumps(dict(rss.flux.data.__dask_graph__())))
+    matrix_bytes = len(pickle.dumps(op.matrix))
+    assert matrix_bytes > 50_000
+    assert graph_bytes < 1.5 * matrix_bytes  # one copy, not one per block (14 blocks)
+
+
+def test_variance_propagation_and_dtype():
+    cube32 = _cube(dtype=np.float32, variance=True)
+    rss = observe_fibres(cube32, _fibres(), redshift=0.03)
+    assert rss.flux.dtype == np.float32 and rss.ivar.dtype == np.float32
+    op = fibre_operator(_fibres(), shape=(48, 44), pixel_scale_arcsec=rss.attrs["input_pixel_scale_arcsec"])
+    var = cube32.variance.values.astype(np.float64)
+    expected = np.stack([(op.matrix.multiply(op.matrix)) @ v.ravel() for v in var], axis=1)
+    np.testing.assert_allclose(1.0 / rss.ivar.values, expected, rtol=1e-5)
+
+
+def test_fused_seeing_equals_explicit_convolution_then_fibres():
+    from rifs_xr.seeing import Seeing
+
+    cube = _cube()
+    seeing = Seeing(fwhm_arcsec=1.3, model="manga")
+    fused = observe_fibres(cube, _fibres(), redshift=0.03, seeing=seeing)
+    scale = fused.attrs["input_pixel_scale_arcsec"]
+    kernel = seeing.kernel(scale)
+    blurred = convolve_block(cube.flux.values, kernel)
+    op = fibre_operator(_fibres(), shape=(48, 44), pixel_scale_arcsec=scale)
+    explicit = np.stack([op.matrix @ b.ravel() for b in blurred], axis=1)
+    np.testing.assert_allclose(fused.flux.values, explicit, rtol=1e-10)
+
+
+def test_patches_to_csr_clips_and_sums():
+    row0, col0, patches = circle_pixel_patches([0.0, 5.0], [0.0, 5.0], [1.0, 1.0])
+    matrix, inside = patches_to_csr(row0, col0, patches, (10, 10))
+    np.testing.assert_allclose(inside, [np.pi / 4, np.pi], rtol=1e-12)
+    assert matrix.shape == (2, 100)
+
+
+def test_bad_overlap_and_design():
+    cube = _cube()
+    with pytest.raises(ValidationError, match="overlap"):
+        observe_fibres(cube, _fibres(), redshift=0.03, overlap="approximate")
+    with pytest.raises(ValidationError, match="redshift"):
+        observe_fibres(cube, _fibres())
+    with pytest.raises(ValidationError, match="core_diameter"):
+        observe_fibres(cube, _fibres().assign(core_diameter=("fibre", [1.0, 0.0, -1.0, 1.0])), redshift=0.03)
+    with pytest.raises(ValidationError, match="design"):
+        observe_fibres(cube, [1, 2, 3], redshift=0.03)
