@@ -1,3 +1,66 @@
-"""rifs_xr: fibre-IFU survey emulation for simulated galaxy cubes, on xarray and dask."""
+"""rifs_xr: fibre-IFU survey emulation for simulated galaxy cubes, on xarray and dask.
+
+The instrument is a sparse linear operator applied to channel blocks: seeing
+and fibre apertures fold into one (fibre x pixel) matrix, the line-spread
+function acts on the small row-stacked spectra, and reconstruction is a
+second sparse product with per-channel validity.  See the README for a tour.
+"""
 
 __version__ = "0.1.0"
+
+from .errors import (  # noqa: E402
+    GeometryError,
+    IncompleteObservationError,
+    InputFormatError,
+    RifsError,
+    StoreError,
+    UnitsError,
+    ValidationError,
+)
+from .cube import open_cube  # noqa: E402
+from .placement import Placement  # noqa: E402
+from .designs import MANGA_DESIGNS, Exposure, IFUDesign  # noqa: E402
+from .seeing import Seeing  # noqa: E402
+from .lsf import LSF, apply_lsf  # noqa: E402
+from .noise import Noise, add_noise  # noqa: E402
+from .fibres import FibreOperator, fibre_operator, observe_fibres  # noqa: E402
+from .reconstruct import Reconstruction, reconstruct, reconstruction_weights  # noqa: E402
+from .moments import moments  # noqa: E402
+from .observe import Observation, convolve_seeing, observe  # noqa: E402
+from .store import open_observation, write_observation  # noqa: E402
+from . import accessor as _accessor  # noqa: E402,F401  (registers ds.rifs)
+from . import synthetic  # noqa: E402
+
+__all__ = [
+    "__version__",
+    "RifsError",
+    "ValidationError",
+    "UnitsError",
+    "InputFormatError",
+    "GeometryError",
+    "IncompleteObservationError",
+    "StoreError",
+    "open_cube",
+    "Placement",
+    "IFUDesign",
+    "Exposure",
+    "MANGA_DESIGNS",
+    "Seeing",
+    "LSF",
+    "apply_lsf",
+    "Noise",
+    "add_noise",
+    "FibreOperator",
+    "fibre_operator",
+    "observe_fibres",
+    "Reconstruction",
+    "reconstruct",
+    "reconstruction_weights",
+    "moments",
+    "Observation",
+    "observe",
+    "convolve_seeing",
+    "open_observation",
+    "write_observation",
+    "synthetic",
+]

@@ -1,0 +1,515 @@
+"""Instrumental line-spread function (LSF) applied to row-stacked spectra.
+
+The LSF is a Gaussian along the channel axis of the RSS (``(fibre,
+channel)``); it never touches the big cube.  The width can be given as
+
+* ``sigma_kms`` – a velocity dispersion in km s-1.  On a velocity axis it is
+  used as is.  On a wavelength axis it is converted per channel through
+  ``sigma_lambda = lambda * sigma_v / c`` **only when the LSF is marked**
+  ``convert_velocity=True`` (as :meth:`LSF.manga` is); otherwise it is an
+  error, so a velocity width is never silently taken for a wavelength width.
+* ``sigma_angstrom`` – a wavelength dispersion in Angstrom (wavelength axes
+  only; on a velocity axis it is an error).
+* ``resolving_power`` – a constant ``R = lambda / FWHM_lambda``:
+  ``sigma_lambda = lambda / (R * 2 sqrt(2 ln 2))`` on a wavelength axis and
+  ``sigma_v = c / (R * 2 sqrt(2 ln 2))`` on a velocity axis.
+* ``resolution`` – a per-channel ``R`` array (as MaNGA's ``SPECRES``/``SRES``
+  vectors), one value per channel, converted in the same way channel by
+  channel.
+
+How it is applied
+-----------------
+The operator is the sparse matrix of :func:`rifs_xr.kernels.lsf.lsf_matrix`
+(exact integration of each Gaussian over the channel edges; log-spaced
+grids use geometric channel edges).  Each fibre block is convolved with the
+**whole channel axis in one chunk**: the RSS is small (fibres x channels, a
+few tens of MB for a MaNGA RSS), so :func:`apply_lsf` rechunks ``flux`` and
+``ivar`` to whole-channel blocks (split over fibres to stay near 32 MiB per
+block), applies the kernel with :func:`xarray.apply_ufunc`, and rechunks the
+result back to the input chunks.  This is exact for any kernel width (a
+per-channel width would need the largest half-width as the ``map_overlap``
+depth) and the result cannot depend on the input channel chunking.
+
+Flux and variance
+-----------------
+``flux_out = flux @ K.T``: columns of ``K`` sum to 1 away from the ends of
+the axis, so flux is conserved there; within a few sigma of either end the
+part of the Gaussian beyond the axis is lost (not renormalised).  The
+variance follows the same operator, ``V_out = V_in @ (K**2).T``, and
+``ivar_out = 1 / V_out`` where ``V_out > 0`` (else 0).
+
+Invalid inputs (``ivar == 0``, or non-finite flux) are excluded and every
+output channel is renormalised by the kernel weight that remained; an output
+channel becomes invalid (``flux = 0``, ``ivar = 0``) when more than
+``max_invalid_fraction`` (default 0.5) of its kernel weight falls on invalid
+inputs (see :func:`rifs_xr.kernels.lsf.convolve_spectra`).  Without ``ivar``,
+NaNs propagate.
+
+A width of 0 is allowed and is the identity.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from ._validate import finite_number, float_array, non_negative, positive
+from .errors import UnitsError, ValidationError
+from .kernels.lsf import (
+    DEFAULT_TRUNCATE,
+    FWHM_TO_SIGMA,
+    SPEED_OF_LIGHT_KMS,
+    convolve_spectra,
+    lsf_matrix,
+)
+
+__all__ = ["LSF", "MANGA_SIGMA_KMS", "apply_lsf", "channel_unit_scale"]
+
+#: Average MaNGA instrumental dispersion used by RealSim-IFS (km s-1).
+MANGA_SIGMA_KMS: float = 74.0
+
+#: Approximate target number of values per block when convolving (32 MiB of float64).
+_BLOCK_VALUES = 2**22
+
+
+def channel_unit_scale(channel_type: str, channel_units: str) -> float:
+    """How many channel-axis units make one km s-1 (velocity) or one Angstrom (wavelength).
+
+    Parameters
+    ----------
+    channel_type : {"velocity", "wavelength"}
+        Physical type of the channel axis.
+    channel_units : str
+        Unit string of the channel axis (``"km s-1"``, ``"m s-1"``,
+        ``"Angstrom"``, ``"nm"``, ... anything :mod:`astropy.units` parses).
+
+    Returns
+    -------
+    float
+        Multiply a width in km s-1 (velocity) or Angstrom (wavelength) by this
+        to express it in channel-axis units.
+
+    Raises
+    ------
+    ValidationError
+        ``channel_type`` is neither "velocity" nor "wavelength".
+    UnitsError
+        The unit does not parse or is not a speed / a length.
+
+    Examples
+    --------
+    >>> channel_unit_scale("velocity", "km s-1")
+    1.0
+    >>> channel_unit_scale("wavelength", "nm")
+    0.1
+    """
+    import astropy.units as u
+
+    if channel_type not in ("velocity", "wavelength"):
+        raise ValidationError(
+            f"an LSF acts only on 'velocity' or 'wavelength' channels, got channel_type={channel_type!r}; "
+            "set rss.attrs['channel_type'] to 'velocity' or 'wavelength', or skip the LSF (lsf=None)"
+        )
+    if not isinstance(channel_units, str) or not channel_units.strip():
+        raise UnitsError(
+            f"the channel axis needs a unit string, got {channel_units!r}; set rss.channel.attrs['units'] "
+            "(e.g. 'km s-1' or 'Angstrom')"
+        )
+    try:
+        unit = u.Unit(channel_units)
+    except (ValueError, TypeError):
+        raise UnitsError(
+            f"channel units {channel_units!r} are not a unit astropy can parse; use e.g. 'km s-1' or 'Angstrom'"
+        ) from None
+    ref = u.km / u.s if channel_type == "velocity" else u.AA
+    if not unit.is_equivalent(ref):
+        want = "a speed such as 'km s-1'" if channel_type == "velocity" else "a length such as 'Angstrom'"
+        raise UnitsError(
+            f"channel_type={channel_type!r} needs {want}, got channel units {channel_units!r}; "
+            "fix rss.channel.attrs['units'] or rss.attrs['channel_type']"
+        )
+    return float((1.0 * ref).to(unit).value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LSF:
+    """A Gaussian line-spread function; give exactly one width.
+
+    Parameters
+    ----------
+    sigma_kms : float, optional
+        Dispersion in km s-1 (>= 0; 0 = no broadening).
+    sigma_angstrom : float, optional
+        Dispersion in Angstrom (>= 0), wavelength axes only.
+    resolving_power : float, optional
+        Constant resolving power ``R = lambda / FWHM_lambda`` (> 0).
+    resolution : array_like, optional
+        Per-channel resolving power ``R`` (1-D, > 0, one value per channel of
+        the axis it is applied to), e.g. MaNGA ``SPECRES``.
+    convert_velocity : bool, optional
+        With ``sigma_kms`` only: allow applying it to a wavelength axis via
+        ``sigma_lambda = lambda * sigma_kms / c`` (default False: a velocity
+        width on a wavelength axis is an error).
+
+    Raises
+    ------
+    ValidationError
+        None or more than one width given, negative widths, ``R <= 0``,
+        a non-1-D or non-finite ``resolution``, ``convert_velocity`` not a
+        bool or given without ``sigma_kms``.
+
+    Examples
+    --------
+    >>> LSF(sigma_kms=50.0).sigma_channel_units(np.arange(3.0), "velocity", "km s-1")
+    array([50., 50., 50.])
+    >>> LSF.manga().sigma_kms, LSF.manga().convert_velocity
+    (74.0, True)
+    """
+
+    sigma_kms: float | None = None
+    sigma_angstrom: float | None = None
+    resolving_power: float | None = None
+    resolution: np.ndarray | None = None
+    convert_velocity: bool = False
+
+    def __post_init__(self) -> None:
+        given = [
+            name
+            for name in ("sigma_kms", "sigma_angstrom", "resolving_power", "resolution")
+            if getattr(self, name) is not None
+        ]
+        if len(given) != 1:
+            raise ValidationError(
+                "LSF needs exactly one of sigma_kms, sigma_angstrom, resolving_power or resolution; "
+                f"got {given or 'none'}; e.g. LSF(sigma_kms=74.0) or LSF.manga()"
+            )
+        if self.sigma_kms is not None:
+            object.__setattr__(self, "sigma_kms", non_negative("sigma_kms", self.sigma_kms, unit="km s-1"))
+        if self.sigma_angstrom is not None:
+            object.__setattr__(
+                self, "sigma_angstrom", non_negative("sigma_angstrom", self.sigma_angstrom, unit="Angstrom")
+            )
+        if self.resolving_power is not None:
+            object.__setattr__(self, "resolving_power", positive("resolving_power", self.resolving_power))
+        if self.resolution is not None:
+            r = np.array(float_array("resolution", self.resolution, ndim=1), dtype=float, copy=True)
+            if r.size == 0:
+                raise ValidationError("resolution must hold one R value per channel, got an empty array")
+            if np.any(r <= 0):
+                bad = np.flatnonzero(r <= 0)
+                raise ValidationError(
+                    f"resolution (R per channel) must be > 0; {bad.size} of {r.size} values are <= 0 "
+                    f"(first at channel {int(bad[0])}: {r[bad[0]]!r}); drop or replace those channels "
+                    "(e.g. interpolate R from valid neighbours)"
+                )
+            r.flags.writeable = False
+            object.__setattr__(self, "resolution", r)
+        if not isinstance(self.convert_velocity, (bool, np.bool_)):
+            raise ValidationError(f"convert_velocity must be True or False, got {self.convert_velocity!r}")
+        object.__setattr__(self, "convert_velocity", bool(self.convert_velocity))
+        if self.convert_velocity and self.sigma_kms is None:
+            raise ValidationError(
+                f"convert_velocity=True applies only to sigma_kms, but the LSF is given by {given[0]}; "
+                "drop convert_velocity"
+            )
+
+    # Equality/hash by value (the per-channel array compares by content).
+    def _key(self) -> tuple:
+        res = None if self.resolution is None else self.resolution.tobytes()
+        return (self.sigma_kms, self.sigma_angstrom, self.resolving_power, res, self.convert_velocity)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, LSF):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    @classmethod
+    def manga(cls) -> LSF:
+        """MaNGA preset: ``sigma = 74 km s-1`` (RealSim-IFS), convertible to wavelength axes.
+
+        Returns
+        -------
+        LSF
+            ``LSF(sigma_kms=74.0, convert_velocity=True)``.
+
+        Examples
+        --------
+        >>> LSF.manga()
+        LSF(sigma_kms=74.0, sigma_angstrom=None, resolving_power=None, resolution=None, convert_velocity=True)
+        """
+        return cls(sigma_kms=MANGA_SIGMA_KMS, convert_velocity=True)
+
+    @property
+    def kind(self) -> str:
+        """Which width was given: "sigma_kms", "sigma_angstrom", "resolving_power" or "resolution"."""
+        for name in ("sigma_kms", "sigma_angstrom", "resolving_power", "resolution"):
+            if getattr(self, name) is not None:
+                return name
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def sigma_channel_units(self, channel: np.ndarray, channel_type: str, channel_units: str) -> np.ndarray:
+        """Gaussian sigma for every channel, in channel-axis units.
+
+        Parameters
+        ----------
+        channel : array_like, shape (n,)
+            Channel centres (km s-1, Angstrom, ... as ``channel_units`` says).
+        channel_type : {"velocity", "wavelength"}
+            Physical type of the axis.
+        channel_units : str
+            Units of ``channel`` (parsed by :mod:`astropy.units`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,)
+            Sigma per channel, in ``channel_units``.
+
+        Raises
+        ------
+        ValidationError
+            Unsupported ``channel_type``, non-positive wavelengths where a
+            conversion needs them, ``resolution`` of the wrong length.
+        UnitsError
+            Unknown units, an Angstrom width on a velocity axis, or a km s-1
+            width on a wavelength axis without ``convert_velocity=True``.
+
+        Examples
+        --------
+        >>> LSF(resolving_power=2000.0).sigma_channel_units(
+        ...     np.array([4000.0, 6000.0]), "wavelength", "Angstrom").round(3)
+        array([0.849, 1.274])
+        """
+        c = float_array("channel", channel, ndim=1)
+        scale = channel_unit_scale(channel_type, channel_units)
+        n = c.size
+        if self.resolution is not None and self.resolution.size != n:
+            raise ValidationError(
+                f"resolution has {self.resolution.size} values but the channel axis has {n} channels; "
+                "give one R per channel (same order as the channel axis)"
+            )
+        if channel_type == "velocity":
+            if self.sigma_angstrom is not None:
+                raise UnitsError(
+                    f"sigma_angstrom={self.sigma_angstrom!r} cannot be applied to a velocity channel axis "
+                    f"(units {channel_units!r}); give the LSF as sigma_kms, resolving_power or resolution"
+                )
+            if self.sigma_kms is not None:
+                return np.full(n, self.sigma_kms * scale)
+            r = self.resolving_power if self.resolution is None else np.asarray(self.resolution)
+            return np.broadcast_to(SPEED_OF_LIGHT_KMS * FWHM_TO_SIGMA / r * scale, (n,)).astype(float)
+        # wavelength axis: conversions need the wavelength of each channel, in Angstrom
+        if self.sigma_angstrom is not None:
+            return np.full(n, self.sigma_angstrom * scale)
+        if self.sigma_kms is not None and not self.convert_velocity:
+            raise UnitsError(
+                f"sigma_kms={self.sigma_kms!r} is a velocity width but the channel axis is wavelength "
+                f"({channel_units!r}); use LSF(sigma_kms=..., convert_velocity=True) to convert it with "
+                "sigma_lambda = lambda * sigma_v / c, or give sigma_angstrom"
+            )
+        if np.any(c <= 0):
+            raise ValidationError(
+                f"wavelength channels must be > 0 to convert the LSF width, got values down to {c.min()!r} "
+                f"{channel_units}"
+            )
+        if self.sigma_kms is not None:
+            return c * (self.sigma_kms / SPEED_OF_LIGHT_KMS)
+        r = self.resolving_power if self.resolution is None else np.asarray(self.resolution)
+        return c * FWHM_TO_SIGMA / r
+
+    def to_attrs(self) -> dict[str, Any]:
+        """Provenance attributes (``lsf_*``), serialisable to netCDF and Zarr.
+
+        Returns
+        -------
+        dict
+            ``lsf_model`` ("gaussian"), ``lsf_kind`` and the given width; a
+            per-channel ``resolution`` is summarised by its min/median/max
+            (the per-channel sigma actually applied is stored by
+            :func:`apply_lsf` as the ``lsf_sigma`` coordinate).
+
+        Examples
+        --------
+        >>> LSF.manga().to_attrs()
+        {'lsf_model': 'gaussian', 'lsf_kind': 'sigma_kms', 'lsf_sigma_kms': 74.0, 'lsf_convert_velocity': 1}
+        """
+        out: dict[str, Any] = {"lsf_model": "gaussian", "lsf_kind": self.kind}
+        if self.sigma_kms is not None:
+            out["lsf_sigma_kms"] = self.sigma_kms
+            out["lsf_convert_velocity"] = int(self.convert_velocity)
+        elif self.sigma_angstrom is not None:
+            out["lsf_sigma_angstrom"] = self.sigma_angstrom
+        elif self.resolving_power is not None:
+            out["lsf_resolving_power"] = self.resolving_power
+        else:
+            r = self.resolution
+            out["lsf_resolution_min"] = float(r.min())
+            out["lsf_resolution_median"] = float(np.median(r))
+            out["lsf_resolution_max"] = float(r.max())
+        return out
+
+
+def _channel_info(rss: xr.Dataset) -> tuple[np.ndarray, str, str]:
+    if "channel" not in rss.coords:
+        raise ValidationError("the RSS has no 'channel' coordinate; add channel centres as coords['channel']")
+    chan = rss["channel"]
+    if chan.ndim != 1:
+        raise ValidationError(f"coords['channel'] must be 1-D, got dims {chan.dims}")
+    ctype = rss.attrs.get("channel_type")
+    if ctype is None:
+        raise ValidationError(
+            "the RSS has no attrs['channel_type']; set it to 'velocity' or 'wavelength' to apply an LSF"
+        )
+    units = chan.attrs.get("units", rss.attrs.get("channel_units"))
+    return np.asarray(chan.values, dtype=float), str(ctype), units
+
+
+def _as_lsf(lsf: LSF | float | None) -> LSF | None:
+    if lsf is None or isinstance(lsf, LSF):
+        return lsf
+    if isinstance(lsf, bool) or not isinstance(lsf, (int, float, np.integer, np.floating)):
+        raise ValidationError(
+            f"lsf must be an LSF, a sigma in km s-1 (float) or None, got {type(lsf).__name__}: {lsf!r}"
+        )
+    return LSF(sigma_kms=finite_number("lsf", lsf))
+
+
+def apply_lsf(
+    rss: xr.Dataset,
+    lsf: LSF | float | None,
+    *,
+    max_invalid_fraction: float = 0.5,
+    truncate: float = DEFAULT_TRUNCATE,
+) -> xr.Dataset:
+    """Broaden every fibre spectrum of an RSS with a Gaussian LSF (lazy).
+
+    Parameters
+    ----------
+    rss : xarray.Dataset
+        Row-stacked spectra: ``flux`` (fibre, channel), optional ``ivar``,
+        coordinate ``channel`` with ``units`` and ``attrs['channel_type']``
+        "velocity" or "wavelength".
+    lsf : LSF, float or None
+        The LSF; a float is ``LSF(sigma_kms=lsf)`` (on a wavelength axis it
+        must be given as ``LSF(sigma_kms=..., convert_velocity=True)``);
+        None returns a copy marked ``lsf_model = "none"``.
+    max_invalid_fraction : float, optional
+        Kernel-weight fraction on invalid inputs above which an output
+        channel becomes invalid (default 0.5); see
+        :func:`rifs_xr.kernels.lsf.convolve_spectra`.
+    truncate : float, optional
+        Kernel half-width in sigma (default 8).
+
+    Returns
+    -------
+    xarray.Dataset
+        New RSS with broadened ``flux`` (float64) and, when the input had it,
+        propagated ``ivar``; dask-backed inputs stay lazy and keep their
+        chunks.  Adds attrs ``lsf_*`` and the coordinate ``lsf_sigma``
+        (channel; total Gaussian sigma applied so far, in channel units:
+        combined in quadrature with an earlier ``lsf_sigma``).
+
+    Raises
+    ------
+    ValidationError
+        Missing ``flux``/``channel``/``channel_type``, unsupported channel
+        type, bad LSF.
+    UnitsError
+        Unknown channel units or an LSF width incompatible with the axis.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> v = np.arange(-200.0, 200.0, 10.0)
+    >>> line = np.where(v == 0.0, 1.0, 0.0)[None, :]
+    >>> rss = xr.Dataset({"flux": (("fibre", "channel"), line)},
+    ...                  coords={"fibre": [0], "channel": ("channel", v, {"units": "km s-1"})},
+    ...                  attrs={"channel_type": "velocity", "channel_units": "km s-1"})
+    >>> out = apply_lsf(rss, 30.0)
+    >>> round(float(out.flux.sum()), 8), out.attrs["lsf_sigma_kms"]
+    (1.0, 30.0)
+    """
+    if not isinstance(rss, xr.Dataset):
+        raise ValidationError(f"rss must be an xarray.Dataset, got {type(rss).__name__}")
+    if "flux" not in rss.data_vars:
+        raise ValidationError("the RSS has no 'flux' variable; expected flux with dims (fibre, channel)")
+    flux = rss["flux"]
+    if "channel" not in flux.dims or flux.ndim != 2:
+        raise ValidationError(f"rss.flux must have dims (fibre, channel), got {flux.dims}")
+    lsf = _as_lsf(lsf)
+    out = rss.copy()
+    if lsf is None:
+        out.attrs["lsf_model"] = "none"
+        return out
+
+    channel, ctype, units = _channel_info(rss)
+    sigma = lsf.sigma_channel_units(channel, ctype, units)
+    K = lsf_matrix(channel, sigma, truncate=truncate)
+    mif = finite_number("max_invalid_fraction", max_invalid_fraction)
+    if not 0 <= mif < 1:
+        raise ValidationError(f"max_invalid_fraction must be in [0, 1), got {max_invalid_fraction!r}")
+
+    has_ivar = "ivar" in rss.data_vars
+    if has_ivar and set(rss["ivar"].dims) != set(flux.dims):
+        raise ValidationError(f"rss.ivar must have the dims of flux {flux.dims}, got {rss['ivar'].dims}")
+    other = flux.dims[0] if flux.dims[1] == "channel" else flux.dims[1]
+    inputs = [flux] + ([rss["ivar"].transpose(*flux.dims)] if has_ivar else [])
+    lazy = any(a.chunks is not None for a in inputs)
+    if lazy:
+        n_other = flux.sizes[other]
+        n_chan = flux.sizes["channel"]
+        per_block = max(1, min(n_other, _BLOCK_VALUES // max(n_chan, 1)))
+        inputs = [a.chunk({other: per_block, "channel": -1}) for a in inputs]
+
+    def _kernel(*arrays: np.ndarray) -> Any:
+        f_out, iv_out = convolve_spectra(
+            arrays[0], K, arrays[1] if has_ivar else None, max_invalid_fraction=mif
+        )
+        return (f_out, iv_out) if has_ivar else f_out
+
+    core = [["channel"]] * len(inputs)
+    result = xr.apply_ufunc(
+        _kernel,
+        *inputs,
+        input_core_dims=core,
+        output_core_dims=core,
+        dask="parallelized",
+        output_dtypes=[np.float64] * len(inputs),
+        keep_attrs=False,
+    )
+    results = result if has_ivar else (result,)
+    names = ["flux", "ivar"][: len(results)]
+    for name, res in zip(names, results):
+        res = res.transpose(*rss[name].dims)
+        if lazy:
+            orig = rss[name].chunksizes or rss[name].chunk().chunksizes
+            res = res.chunk({d: orig[d] for d in res.dims})
+        out[name] = rss[name].copy(data=res.data)
+
+    prev = rss.coords.get("lsf_sigma")
+    # an earlier lsf_sigma may be dask-backed (Dataset.chunk chunks coordinates): combine lazily
+    total = sigma if prev is None else np.sqrt(prev.data.astype(float) ** 2 + sigma**2)
+    out = out.assign_coords(
+        lsf_sigma=(
+            "channel",
+            total,
+            {"units": units, "long_name": "total Gaussian LSF sigma applied (channel units)"},
+        )
+    )
+    out.attrs.update(lsf.to_attrs())
+    out.attrs.update(
+        {
+            "lsf_truncate": float(truncate),
+            "lsf_max_invalid_fraction": mif,
+            "lsf_edge_policy": "flux beyond the ends of the channel axis is lost",
+            "lsf_invalid_policy": "invalid inputs excluded, kernel renormalised; output invalid above "
+            "max_invalid_fraction of kernel weight on invalid inputs",
+        }
+    )
+    return out

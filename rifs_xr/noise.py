@@ -1,0 +1,539 @@
+"""Optional noise model for row-stacked spectra: variance, draws and ivar.
+
+A :class:`Noise` gives the variance of every fibre-channel value; :func:`add_noise`
+optionally dims the signal by ``(1 + z)**-4`` (surface-brightness dimming,
+Bottrell & Hani 2022 §4.2.6), draws Gaussian noise of that variance, and
+returns a new RSS with ``flux`` (noisy) and ``ivar`` (always propagated).
+
+Variance models
+---------------
+With ``f_ref`` the reference fibre flux (RSS flux units per channel) and
+``V_ref = (f_ref / snr)**2``, so that ``S/N = snr`` at ``flux = f_ref``:
+
+``"background"`` (default)
+    ``V = V_ref`` for every channel: a constant (sky/read-noise dominated)
+    variance, independent of the signal.
+``"poisson"``
+    A sky + source model ``V = V_ref * (b + (1 - b) * max(flux, 0) / f_ref)``
+    with ``b = background_fraction`` (default 0.5): the share of the
+    variance at ``f_ref`` that comes from the background.  ``S/N = snr``
+    still holds at ``flux = f_ref``; ``V > 0`` at zero flux.
+user callable ``variance_function(flux, channel) -> variance``
+    Called on each block with the (dimmed) noiseless flux, shape
+    ``(fibre, channel)``, and the channel centres, shape ``(channel,)``;
+    must return a finite, non-negative array of the same shape.  A wrong
+    shape, negative or non-finite values raise :class:`ValidationError`
+    when the block is computed.
+
+The reference is either ``reference_flux`` (a fibre flux, the same for all
+fibres) or ``reference_surface_brightness`` (flux per arcsec**2 per
+channel), which becomes a per-fibre ``f_ref = SB * pi * (core_diameter / 2)**2``
+from the RSS ``core_diameter`` coordinate (arcsec).  References are in
+*observed* units: when ``dimming`` is on they apply to the dimmed signal.
+
+Random draws and determinism
+----------------------------
+Deviates come from :class:`numpy.random.Generator` (PCG64) on fixed
+"noise tiles" of :data:`NOISE_TILE` = (32 fibres, 128 channels), anchored at
+fibre 0 / channel 0 of the RSS and independent of the dask chunks: tile
+``(tf, tc)`` is seeded with ``SeedSequence(entropy=seed, spawn_key=(*key,
+tf, tc))``.  Each block draws the tiles it overlaps and keeps its part, so
+the noise of fibre-channel ``(k, c)`` depends only on the seed and on the
+positions ``k`` and ``c`` — not on chunking or scheduler.  ``seed`` may be a
+non-negative int, a :class:`numpy.random.SeedSequence` (its entropy and
+spawn key are used), a :class:`numpy.random.Generator` (turned into an int
+once with ``generator.integers(2**63)``, which advances it) or None (fresh
+entropy, drawn once and recorded in ``attrs['noise_seed']``).
+
+Inverse variance
+----------------
+``V_total = V_existing + V_new`` where the input has ``ivar`` (with
+``V_existing = 1 / ivar``, scaled by ``(1 + z)**-8`` when dimming);
+``ivar = 1 / V_total`` where ``V_total > 0``, else 0.  Input channels with
+``ivar == 0`` stay invalid (``ivar = 0``).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from ._validate import finite_number, in_range, one_of, positive
+from .errors import ValidationError
+
+__all__ = ["NOISE_TILE", "NOISE_MODELS", "Noise", "add_noise", "dimming_factor", "normal_deviates"]
+
+#: Shape (fibres, channels) of the fixed tiles on which deviates are drawn.
+NOISE_TILE: tuple[int, int] = (32, 128)
+
+#: Built-in variance models.
+NOISE_MODELS: tuple[str, ...] = ("background", "poisson")
+
+
+def dimming_factor(redshift: float) -> float:
+    """Cosmological surface-brightness dimming ``(1 + z)**-4``.
+
+    Parameters
+    ----------
+    redshift : float
+        Redshift ``z > -1``.
+
+    Returns
+    -------
+    float
+        The factor by which surface brightness (and fibre flux) is scaled.
+
+    Examples
+    --------
+    >>> dimming_factor(1.0)
+    0.0625
+    """
+    z = in_range("redshift", redshift, -1.0, math.inf)
+    return (1.0 + z) ** -4
+
+
+@dataclass(frozen=True, kw_only=True)
+class Noise:
+    """Variance model for RSS noise.
+
+    Parameters
+    ----------
+    snr : float, optional
+        Target S/N per fibre-channel at the reference flux (> 0).
+    reference_flux : float, optional
+        Fibre flux at which ``S/N = snr`` (RSS flux units per channel, > 0).
+    reference_surface_brightness : float, optional
+        Alternative to ``reference_flux``: surface brightness (RSS flux units
+        per channel per arcsec**2, > 0); each fibre's reference flux is this
+        times its core area ``pi (core_diameter / 2)**2`` (arcsec**2).
+    model : {"background", "poisson"}, optional
+        Variance model (see the module notes); default "background".
+    background_fraction : float, optional
+        ``"poisson"`` only: share of the variance at the reference flux that
+        comes from the background, in (0, 1] (default 0.5).
+    dimming : bool, optional
+        Scale the signal by ``(1 + z)**-4`` before adding noise (needs
+        ``redshift`` in :func:`add_noise`).  Default False.
+    variance_function : callable, optional
+        ``f(flux, channel) -> variance`` replacing the built-in models (then
+        ``snr`` and the references must not be given).
+
+    Raises
+    ------
+    ValidationError
+        Missing or conflicting parameters, ``snr <= 0``, reference <= 0,
+        unknown model, ``background_fraction`` outside (0, 1].
+
+    Examples
+    --------
+    >>> Noise(snr=10.0, reference_flux=2.0).variance(np.ones((1, 2)))
+    array([[0.04, 0.04]])
+    """
+
+    snr: float | None = None
+    reference_flux: float | None = None
+    reference_surface_brightness: float | None = None
+    model: str = "background"
+    background_fraction: float = 0.5
+    dimming: bool = False
+    variance_function: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model", one_of("model", self.model, NOISE_MODELS))
+        object.__setattr__(
+            self, "background_fraction", in_range("background_fraction", self.background_fraction, 0.0, 1.0)
+        )
+        if not isinstance(self.dimming, (bool, np.bool_)):
+            raise ValidationError(f"dimming must be True or False, got {self.dimming!r}")
+        object.__setattr__(self, "dimming", bool(self.dimming))
+        refs = [
+            n for n in ("reference_flux", "reference_surface_brightness") if getattr(self, n) is not None
+        ]
+        if self.variance_function is not None:
+            if not callable(self.variance_function):
+                raise ValidationError(
+                    f"variance_function must be callable (flux, channel) -> variance, got "
+                    f"{type(self.variance_function).__name__}"
+                )
+            given = (["snr"] if self.snr is not None else []) + refs
+            if given or self.model != "background":
+                raise ValidationError(
+                    "variance_function replaces the built-in models; do not also give "
+                    f"{given + (['model=' + repr(self.model)] if self.model != 'background' else [])}"
+                )
+            return
+        if self.snr is None or len(refs) != 1:
+            raise ValidationError(
+                "Noise needs snr and exactly one of reference_flux or reference_surface_brightness "
+                f"(or a variance_function); got snr={self.snr!r} and references {refs or 'none'}; "
+                "e.g. Noise(snr=10.0, reference_flux=1.0)"
+            )
+        object.__setattr__(self, "snr", positive("snr", self.snr))
+        object.__setattr__(self, refs[0], positive(refs[0], getattr(self, refs[0])))
+
+    def variance(
+        self,
+        flux: np.ndarray,
+        channel: np.ndarray | None = None,
+        *,
+        core_diameter: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Variance of every fibre-channel value (no dimming applied here).
+
+        Parameters
+        ----------
+        flux : array_like, shape (fibre, channel)
+            Noiseless (already dimmed, if dimming) flux per channel.
+        channel : array_like, shape (channel,), optional
+            Channel centres, passed to ``variance_function``.
+        core_diameter : array_like, shape (fibre,), optional
+            Fibre core diameters in arcsec; required with
+            ``reference_surface_brightness``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (fibre, channel)
+            Variance in flux units squared.
+
+        Raises
+        ------
+        ValidationError
+            Missing ``core_diameter``; a ``variance_function`` result of the
+            wrong shape, negative, or non-finite where the flux is finite.
+
+        Examples
+        --------
+        >>> n = Noise(snr=5.0, reference_flux=1.0, model="poisson", background_fraction=0.5)
+        >>> n.variance(np.array([[0.0, 1.0, 3.0]]))
+        array([[0.02, 0.04, 0.08]])
+        """
+        f = np.asarray(flux, dtype=float)
+        if f.ndim != 2:
+            raise ValidationError(f"flux must be 2-D (fibre, channel), got shape {f.shape}")
+        if self.variance_function is not None:
+            return _checked_variance(self.variance_function, f, channel)
+        if self.reference_flux is not None:
+            ref: float | np.ndarray = self.reference_flux
+        else:
+            if core_diameter is None:
+                raise ValidationError(
+                    "reference_surface_brightness needs the fibre core diameters (arcsec); "
+                    "give core_diameter= or use reference_flux"
+                )
+            d = np.asarray(core_diameter, dtype=float).reshape(-1)
+            if d.shape != (f.shape[0],) or not np.all(np.isfinite(d) & (d > 0)):
+                raise ValidationError(
+                    f"core_diameter must hold {f.shape[0]} finite positive values (arcsec), got shape {d.shape}"
+                )
+            ref = (self.reference_surface_brightness * math.pi * (d / 2.0) ** 2)[:, None]
+        v_ref = (ref / self.snr) ** 2
+        if self.model == "background":
+            return np.broadcast_to(v_ref, f.shape).astype(float)
+        b = self.background_fraction
+        return v_ref * (b + (1.0 - b) * np.maximum(f, 0.0) / ref)
+
+    def to_attrs(self) -> dict[str, Any]:
+        """Provenance attributes (``noise_*``), serialisable to netCDF and Zarr.
+
+        Returns
+        -------
+        dict
+            Model name and parameters (None values left out, booleans as 0/1).
+
+        Examples
+        --------
+        >>> Noise(snr=10.0, reference_flux=2.0).to_attrs()
+        {'noise_model': 'background', 'noise_dimming': 0, 'noise_snr': 10.0, 'noise_reference_flux': 2.0}
+        """
+        if self.variance_function is not None:
+            fn = self.variance_function
+            name = getattr(fn, "__qualname__", None) or type(fn).__name__
+            module = getattr(fn, "__module__", None) or (inspect.getmodule(fn).__name__ if inspect.getmodule(fn) else "")
+            return {
+                "noise_model": "callable",
+                "noise_dimming": int(self.dimming),
+                "noise_variance_function": f"{module}.{name}" if module else name,
+            }
+        out: dict[str, Any] = {"noise_model": self.model, "noise_dimming": int(self.dimming), "noise_snr": self.snr}
+        if self.reference_flux is not None:
+            out["noise_reference_flux"] = self.reference_flux
+        else:
+            out["noise_reference_surface_brightness"] = self.reference_surface_brightness
+        if self.model == "poisson":
+            out["noise_background_fraction"] = self.background_fraction
+        return out
+
+
+def _checked_variance(fn: Callable, f: np.ndarray, channel: np.ndarray | None) -> np.ndarray:
+    try:
+        v = np.asarray(fn(f, channel), dtype=float)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ValidationError):
+            raise
+        raise ValidationError(
+            f"variance_function failed on a block of shape {f.shape}: {exc!r}; it must accept "
+            "(flux (fibre, channel), channel (channel,)) and return a numeric array"
+        ) from exc
+    if v.shape != f.shape:
+        raise ValidationError(
+            f"variance_function returned shape {v.shape} for flux of shape {f.shape}; "
+            "it must return one variance per fibre-channel (same shape as flux)"
+        )
+    bad_neg = v < 0
+    bad_nan = ~np.isfinite(v) & np.isfinite(f)
+    if bad_neg.any() or bad_nan.any():
+        raise ValidationError(
+            f"variance_function returned {int(bad_neg.sum())} negative and {int(bad_nan.sum())} non-finite "
+            f"values (of {v.size}); variances must be finite and >= 0"
+        )
+    return v
+
+
+def _along(x: np.ndarray, axis: int) -> np.ndarray:
+    """The 1-D profile of a (possibly broadcast) 2-D block along ``axis``."""
+    a = np.asarray(x)
+    if a.ndim < 2:
+        return a.reshape(-1)
+    return a[:, 0] if axis == 0 else a[0, :]
+
+
+def _seed_key(seed: Any) -> tuple[int, tuple[int, ...]]:
+    if seed is None:
+        return int(np.random.default_rng().integers(2**63)), ()
+    if isinstance(seed, np.random.Generator):
+        return int(seed.integers(2**63)), ()
+    if isinstance(seed, np.random.SeedSequence):
+        entropy = seed.entropy
+        if not isinstance(entropy, (int, np.integer)):
+            raise ValidationError(
+                "a SeedSequence seed needs integer entropy; create it as np.random.SeedSequence(int)"
+            )
+        return int(entropy), tuple(int(k) for k in seed.spawn_key)
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValidationError(
+            f"seed must be a non-negative int, a numpy SeedSequence or Generator, or None; got {seed!r}"
+        )
+    return int(seed), ()
+
+
+def normal_deviates(
+    seed: int,
+    fibres: tuple[int, int],
+    channels: tuple[int, int],
+    *,
+    spawn_key: tuple[int, ...] = (),
+) -> np.ndarray:
+    """Standard-normal deviates for a rectangle of absolute (fibre, channel) positions.
+
+    Parameters
+    ----------
+    seed : int
+        Non-negative entropy of the noise (see the module notes).
+    fibres, channels : tuple of int
+        Half-open ranges ``(start, stop)`` of fibre and channel positions.
+    spawn_key : tuple of int, optional
+        Extra spawn key (from a SeedSequence seed).
+
+    Returns
+    -------
+    numpy.ndarray, shape (fibres[1] - fibres[0], channels[1] - channels[0])
+        Deviates that depend only on ``seed``, ``spawn_key`` and the absolute
+        positions (drawn on :data:`NOISE_TILE` tiles), so any rectangle is the
+        matching slice of a larger one.
+
+    Examples
+    --------
+    >>> big = normal_deviates(7, (0, 40), (0, 600))
+    >>> bool(np.array_equal(normal_deviates(7, (30, 35), (500, 520)), big[30:35, 500:520]))
+    True
+    """
+    f0, f1 = (int(x) for x in fibres)
+    c0, c1 = (int(x) for x in channels)
+    tf, tc = NOISE_TILE
+    out = np.empty((max(f1 - f0, 0), max(c1 - c0, 0)))
+    if out.size == 0:
+        return out
+    for i in range(f0 // tf, (f1 - 1) // tf + 1):  # loop over noise tiles, each drawn vectorised
+        for j in range(c0 // tc, (c1 - 1) // tc + 1):
+            ss = np.random.SeedSequence(entropy=seed, spawn_key=(*spawn_key, i, j))
+            tile = np.random.default_rng(ss).standard_normal((tf, tc))
+            a0, a1 = max(f0, i * tf), min(f1, (i + 1) * tf)
+            b0, b1 = max(c0, j * tc), min(c1, (j + 1) * tc)
+            out[a0 - f0 : a1 - f0, b0 - c0 : b1 - c0] = tile[a0 - i * tf : a1 - i * tf, b0 - j * tc : b1 - j * tc]
+    return out
+
+
+def add_noise(
+    rss: xr.Dataset,
+    noise: Noise,
+    *,
+    seed: int | np.random.SeedSequence | np.random.Generator | None,
+    redshift: float | None = None,
+    keep_noiseless: bool = False,
+    draw: bool = True,
+) -> xr.Dataset:
+    """Add Gaussian noise to an RSS and propagate its inverse variance (lazy).
+
+    Parameters
+    ----------
+    rss : xarray.Dataset
+        Row-stacked spectra with ``flux`` (fibre, channel), optional ``ivar``
+        and, for ``reference_surface_brightness``, ``core_diameter`` (fibre;
+        arcsec).
+    noise : Noise
+        The variance model.
+    seed : int, SeedSequence, Generator or None
+        Seed of the draws (keyword, required; see the module notes).
+    redshift : float, optional
+        Redshift for the ``(1 + z)**-4`` dimming; required when
+        ``noise.dimming`` (otherwise only recorded).
+    keep_noiseless : bool, optional
+        Also return the (dimmed) noiseless flux as ``flux_noiseless``.
+    draw : bool, optional
+        If False, only set ``ivar`` (and dim), leaving the flux noiseless.
+
+    Returns
+    -------
+    xarray.Dataset
+        New RSS: ``flux`` = dimmed flux + N(0, V) (float64), ``ivar`` =
+        ``1 / (V_existing + V)``; attrs ``noise_*`` (model, parameters,
+        ``noise_seed``, ``noise_redshift``, ``noise_dimming_factor``,
+        ``noise_tile``).  Dask-backed inputs stay lazy with their chunks.
+
+    Raises
+    ------
+    ValidationError
+        Bad ``rss``, ``noise``, ``seed`` or ``redshift``; dimming without a
+        redshift; missing ``core_diameter`` for a surface-brightness reference.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> rss = xr.Dataset({"flux": (("fibre", "channel"), np.ones((2, 3)))},
+    ...                  coords={"fibre": [0, 1], "channel": [0.0, 1.0, 2.0]})
+    >>> out = add_noise(rss, Noise(snr=10.0, reference_flux=1.0), seed=1)
+    >>> out.ivar.values
+    array([[100., 100., 100.],
+           [100., 100., 100.]])
+    >>> bool(np.array_equal(out.flux, add_noise(rss, Noise(snr=10.0, reference_flux=1.0), seed=1).flux))
+    True
+    """
+    if not isinstance(rss, xr.Dataset):
+        raise ValidationError(f"rss must be an xarray.Dataset, got {type(rss).__name__}")
+    if not isinstance(noise, Noise):
+        raise ValidationError(f"noise must be a Noise, got {type(noise).__name__}; e.g. Noise(snr=10, reference_flux=1)")
+    if "flux" not in rss.data_vars or set(rss["flux"].dims) != {"fibre", "channel"}:
+        got = rss["flux"].dims if "flux" in rss.data_vars else "no flux variable"
+        raise ValidationError(f"the RSS needs flux with dims (fibre, channel), got {got}")
+    for name, value in (("keep_noiseless", keep_noiseless), ("draw", draw)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValidationError(f"{name} must be True or False, got {value!r}")
+    z = None if redshift is None else in_range("redshift", redshift, -1.0, math.inf)
+    if noise.dimming and z is None:
+        raise ValidationError(
+            "noise.dimming=True needs the redshift: call add_noise(..., redshift=z), or use dimming=False"
+        )
+    factor = dimming_factor(z) if noise.dimming else 1.0
+    entropy, spawn_key = _seed_key(seed)
+
+    flux = rss["flux"].transpose("fibre", "channel")
+    has_ivar = "ivar" in rss.data_vars
+    n_f, n_c = flux.shape
+    need_core = noise.variance_function is None and noise.reference_surface_brightness is not None
+    if need_core and "core_diameter" not in rss.variables:
+        raise ValidationError(
+            "reference_surface_brightness needs the RSS coordinate core_diameter (fibre; arcsec)"
+        )
+
+    inputs: list[xr.DataArray] = [flux]
+    if has_ivar:
+        inputs.append(rss["ivar"].transpose("fibre", "channel"))
+    chan = rss["channel"] if "channel" in rss.coords else xr.DataArray(np.arange(n_c, dtype=float), dims="channel")
+    aux = [
+        xr.DataArray(np.arange(n_f), dims="fibre"),
+        xr.DataArray(np.arange(n_c), dims="channel"),
+        xr.DataArray(np.asarray(chan.values, dtype=float), dims="channel"),
+    ]
+    if need_core:
+        core = rss["core_diameter"]
+        if core.dims != ("fibre",):
+            raise ValidationError(f"core_diameter must have dims ('fibre',), got {core.dims}")
+        aux.append(xr.DataArray(core.data, dims="fibre"))  # kept lazy; checked per block
+    lazy = flux.chunks is not None or (has_ivar and inputs[1].chunks is not None)
+    if lazy:
+        chunks = flux.chunksizes or inputs[1].chunksizes
+        inputs = [a.chunk({d: chunks[d] for d in a.dims}) for a in inputs]
+        aux = [a.chunk({d: chunks[d] for d in a.dims}) for a in aux]
+
+    n_out = 2 + int(keep_noiseless)
+
+    def _block(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        f = np.asarray(arrays[0], dtype=float) * factor
+        k = 1
+        iv = None
+        if has_ivar:
+            iv = np.asarray(arrays[1], dtype=float)
+            k = 2
+        fib, cidx, cval = arrays[k], arrays[k + 1], arrays[k + 2]
+        core = arrays[k + 3] if need_core else None
+        # 1-D per-fibre / per-channel arrays arrive as (fibre, 1) / (1, channel) blocks
+        fib = _along(fib, 0)
+        cidx = _along(cidx, 1)
+        v = noise.variance(f, _along(cval, 1), core_diameter=None if core is None else _along(core, 0))
+        if draw and f.size:
+            dev = normal_deviates(
+                entropy, (fib[0], fib[-1] + 1), (cidx[0], cidx[-1] + 1), spawn_key=spawn_key
+            )
+            noisy = f + np.sqrt(v) * dev
+        else:
+            noisy = f.copy()
+        if iv is None:
+            valid = np.ones(f.shape, bool)
+            v_tot = v
+        else:
+            valid = iv > 0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                v_tot = np.where(valid, 1.0 / np.where(valid, iv, 1.0), 0.0) * factor**2 + v
+        ok = valid & (v_tot > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ivar_out = np.where(ok, 1.0 / np.where(ok, v_tot, 1.0), 0.0)
+        res = (noisy, ivar_out) + ((f,) if keep_noiseless else ())
+        return res
+
+    results = xr.apply_ufunc(
+        _block,
+        *inputs,
+        *aux,
+        output_core_dims=[[]] * n_out,
+        dask="parallelized",
+        output_dtypes=[np.float64] * n_out,
+        keep_attrs=False,
+    )
+    # apply_ufunc broadcasts to (fibre, channel); make sure of the order
+    results = [r.transpose("fibre", "channel") for r in results]
+
+    out = rss.copy()
+    dims = rss["flux"].dims
+    flux_attrs = dict(rss["flux"].attrs)
+    out["flux"] = xr.Variable(dims, results[0].transpose(*dims).data, attrs=flux_attrs)
+    ivar_attrs = dict(rss["ivar"].attrs) if has_ivar else {"long_name": "inverse variance of flux"}
+    ivar_dims = rss["ivar"].dims if has_ivar else dims
+    out["ivar"] = xr.Variable(ivar_dims, results[1].transpose(*ivar_dims).data, attrs=ivar_attrs)
+    if keep_noiseless:
+        out["flux_noiseless"] = xr.Variable(dims, results[2].transpose(*dims).data, attrs=flux_attrs)
+    out.attrs.update(noise.to_attrs())
+    out.attrs["noise_seed"] = entropy if entropy < 2**63 else str(entropy)
+    if spawn_key:
+        out.attrs["noise_seed_spawn_key"] = list(spawn_key)
+    out.attrs["noise_drawn"] = int(draw)
+    out.attrs["noise_tile"] = list(NOISE_TILE)
+    out.attrs["noise_dimming_factor"] = factor
+    if z is not None:
+        out.attrs["noise_redshift"] = z
+    return out

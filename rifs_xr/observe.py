@@ -1,0 +1,339 @@
+"""The whole observing chain in one call, and the explicit seeing-convolved cube.
+
+:func:`observe` = placement -> seeing (folded into the fibre operator) ->
+fibres (RSS) -> line-spread function -> noise -> reconstruction.  Everything
+is lazy until written or computed; the result is an :class:`Observation`
+holding the ``rss`` and ``cube`` Datasets with every parameter in their
+attrs (DESIGN §3).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from . import __version__
+from .errors import ValidationError
+from .fibres import cube_pixel_scale_arcsec, observe_fibres
+from .kernels.operators import convolve_block
+from .lsf import LSF, apply_lsf
+from .noise import Noise, add_noise
+from .placement import Placement
+from .reconstruct import Reconstruction, as_reconstruction, reconstruct
+from .seeing import Seeing, as_seeing
+
+__all__ = ["Observation", "observe", "convolve_seeing", "as_design", "derive_seeds"]
+
+
+def as_design(design: Any) -> Any:
+    """An :class:`~rifs_xr.designs.IFUDesign` from a design or a preset name ("N127", "sami")."""
+    from .designs import IFUDesign
+
+    if isinstance(design, str):
+        return IFUDesign.preset(design)
+    if design is None:
+        raise ValidationError("design is missing: pass design='N127' (a MaNGA bundle), 'sami', or an IFUDesign")
+    return design
+
+
+def derive_seeds(seed: Any, n: int = 2) -> list[int]:
+    """Independent integer seeds for the stages of one observation (jitter, noise, ...).
+
+    Examples
+    --------
+    >>> derive_seeds(42) == derive_seeds(42)
+    True
+    """
+    if seed is None:
+        return [None] * n  # type: ignore[list-item]
+    if isinstance(seed, np.random.Generator):
+        seed = int(seed.integers(2**63))
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer, np.random.SeedSequence)):
+        raise ValidationError(f"seed must be an int, a numpy Generator or None, got {seed!r}")
+    seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+    return [int(child.generate_state(1, dtype=np.uint64)[0] >> 1) for child in seq.spawn(n)]
+
+
+def _is_manga(design: Any) -> bool:
+    return str(getattr(design, "survey", "") or "").lower() == "manga"
+
+
+def _resolve_lsf(lsf: Any, design: Any, channel_type: str | None) -> LSF | None:
+    if isinstance(lsf, str) and lsf == "auto":
+        if _is_manga(design) and channel_type == "velocity":
+            return LSF.manga()
+        return None
+    if lsf is None or isinstance(lsf, LSF):
+        return lsf
+    if isinstance(lsf, (int, float)):
+        return LSF(sigma_kms=float(lsf))
+    raise ValidationError(f"lsf must be an LSF, a sigma in km s-1, 'auto' or None, got {lsf!r}")
+
+
+def _json_safe(attrs: dict[str, Any]) -> dict[str, Any]:
+    """Attributes storable in Zarr and netCDF: bools -> int, None dropped, dicts -> JSON."""
+    out: dict[str, Any] = {}
+    for key, value in attrs.items():
+        if value is None:
+            continue
+        if isinstance(value, (bool, np.bool_)):
+            out[key] = int(value)
+        elif isinstance(value, dict):
+            out[key] = json.dumps(value, default=str)
+        elif isinstance(value, (list, tuple)):
+            flat = list(value)
+            if all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in flat):
+                out[key] = [float(v) if isinstance(v, (float, np.floating)) else int(v) for v in flat]
+            else:
+                out[key] = json.dumps(flat, default=str)
+        elif isinstance(value, np.generic):
+            out[key] = value.item()
+        else:
+            out[key] = value
+    return out
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Observation:
+    """One simulated observation: the row-stacked spectra and the reconstructed cube.
+
+    Attributes
+    ----------
+    rss : xarray.Dataset
+        ``flux (fibre, channel)`` (+ ``ivar``), fibre coordinates in arcsec.
+    cube : xarray.Dataset
+        ``flux``, ``ivar``, ``mask`` with dims ``(channel, y, x)``, spaxels in arcsec.
+    """
+
+    rss: xr.Dataset
+    cube: xr.Dataset
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """Provenance shared by both products."""
+        return dict(self.cube.attrs)
+
+    def moments(self) -> xr.Dataset:
+        """Observed LOSVD moment maps of the reconstructed cube (see :func:`rifs_xr.moments`)."""
+        from .moments import moments
+
+        return moments(self.cube)
+
+    def compute(self) -> "Observation":
+        """Load both products into memory (with the active dask scheduler)."""
+        import dask
+
+        rss, cube = dask.compute(self.rss, self.cube)
+        return Observation(rss=rss, cube=cube)
+
+    def to_zarr(self, path: Any, **options: Any) -> Any:
+        """Write to one Zarr group (``rss`` and ``cube`` sub-groups, a completion mark last).
+
+        See :func:`rifs_xr.store.write_observation` for the options.
+        """
+        from .store import write_observation
+
+        return write_observation(self, path, **options)
+
+    def to_netcdf(self, path: Any) -> Any:
+        """Write to one netCDF-4 file (h5netcdf) with groups ``rss`` and ``cube``."""
+        import os
+
+        path = os.fspath(path)
+        rss = self.rss.copy()
+        rss.attrs = _json_safe(rss.attrs)
+        cube = self.cube.copy()
+        cube.attrs = _json_safe(cube.attrs)
+        for ds in (rss, cube):
+            for name in ds.variables:
+                ds[name].attrs = _json_safe(ds[name].attrs)
+            if "mask" in ds and ds["mask"].dtype == bool:
+                ds["mask"] = ds["mask"].astype(np.uint8)
+        rss.to_netcdf(path, group="rss", engine="h5netcdf", mode="w")
+        cube.to_netcdf(path, group="cube", engine="h5netcdf", mode="a")
+        return path
+
+
+def convolve_seeing(
+    cube: xr.Dataset,
+    seeing: Seeing | float,
+    *,
+    redshift: float | None = None,
+    placement: Placement | None = None,
+    cosmology: Any = None,
+) -> xr.Dataset:
+    """The seeing-convolved cube (explicit path), lazily, FFT per channel block.
+
+    Parameters
+    ----------
+    cube : xarray.Dataset
+        A cube from :func:`rifs_xr.open_cube`.
+    seeing : Seeing or float
+        PSF; a float is a MaNGA double-Gaussian FWHM in arcsec.
+    redshift : float, optional
+        Places a kpc cube on the sky (or give ``placement``).
+    placement : Placement, optional
+    cosmology : astropy.cosmology.Cosmology, optional
+
+    Returns
+    -------
+    xarray.Dataset
+        Same grid and chunks; the sky outside the cube is taken as empty.
+        ``variance`` (if present) becomes ``sum K**2 V`` (pixel covariances
+        are not kept).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from rifs_xr.cube import open_cube
+    >>> cube = open_cube(np.pad(np.ones((1, 1, 1)), ((0, 0), (15, 15), (15, 15))), channel=[0.0],
+    ...                  channel_units="km/s", pixel_scale_kpc=0.2)
+    >>> blurred = convolve_seeing(cube, 1.5, redshift=0.03)
+    >>> round(float(blurred.flux.sum()), 6)
+    1.0
+    """
+    psf = as_seeing(seeing)
+    if psf is None:
+        raise ValidationError("seeing is missing: give a Seeing or a FWHM in arcsec")
+    if placement is None and redshift is not None:
+        placement = Placement(redshift=redshift, cosmology=cosmology)
+    scale = cube_pixel_scale_arcsec(cube, placement)
+    if psf.wavelength_dependent:
+        if cube.attrs.get("channel_type") != "wavelength":
+            raise ValidationError("wavelength-dependent seeing needs a wavelength cube")
+
+        def blur(block, wavelength, square=False):
+            out = np.empty(block.shape, dtype=np.float64)
+            for blk in psf.channel_blocks(wavelength, tolerance=0.01):  # few blocks per chunk
+                kernel = psf.kernel(scale, wavelength_angstrom=float(np.mean(wavelength[blk])))
+                out[blk] = convolve_block(block[blk], kernel**2 if square else kernel)
+            return out
+
+        def apply(data, square=False):
+            return xr.apply_ufunc(
+                blur, data, cube["channel"].chunk({"channel": data.chunks[0]}) if data.chunks else cube["channel"],
+                kwargs={"square": square}, input_core_dims=[["y", "x"], []], output_core_dims=[["y", "x"]],
+                dask="parallelized", output_dtypes=[np.float64],
+            )
+    else:
+        kernel = psf.kernel(scale)
+
+        def apply(data, square=False):
+            return xr.apply_ufunc(
+                convolve_block, data, kwargs={"kernel": kernel**2 if square else kernel},
+                input_core_dims=[["y", "x"]], output_core_dims=[["y", "x"]],
+                dask="parallelized", output_dtypes=[np.float64],
+            )
+
+    out = cube.copy()
+    out["flux"] = apply(cube["flux"]).transpose("channel", "y", "x").astype(cube["flux"].dtype)
+    if "variance" in cube:
+        out["variance"] = apply(cube["variance"], square=True).transpose("channel", "y", "x").astype(cube["variance"].dtype)
+    if "ivar" in cube:
+        var = xr.where(cube["ivar"] > 0, 1.0 / cube["ivar"].where(cube["ivar"] > 0), 0.0)
+        blurred = apply(var, square=True).transpose("channel", "y", "x")
+        out["ivar"] = xr.where(blurred > 0, 1.0 / blurred.where(blurred > 0), 0.0).astype(cube["ivar"].dtype)
+    out.attrs = {**cube.attrs, **psf.to_attrs(), "pixel_scale_arcsec": scale}
+    if placement is not None:
+        out.attrs.update(placement.to_attrs())
+    return out
+
+
+def observe(
+    cube: xr.Dataset,
+    *,
+    design: Any,
+    redshift: float,
+    seeing: Seeing | float | None,
+    lsf: LSF | float | str | None = "auto",
+    noise: Noise | None = None,
+    reconstruction: Reconstruction | str | None = "shepard",
+    grid: tuple[int, int] | None = None,
+    seed: Any = None,
+    cosmology: Any = None,
+    overlap: str = "exact",
+    outside: str = "raise",
+) -> Observation:
+    """Observe an idealised cube with a fibre IFU: the whole chain, lazily.
+
+    Parameters
+    ----------
+    cube : xarray.Dataset
+        Input cube from :func:`rifs_xr.open_cube` (pixels in kpc).
+    design : IFUDesign or str
+        The IFU: an :class:`~rifs_xr.designs.IFUDesign` or a preset name
+        (``"N19"`` ... ``"N127"``, ``"sami"``).
+    redshift : float
+        Source redshift (> 0).
+    seeing : Seeing, float or None
+        Atmospheric PSF; a float is the MaNGA double-Gaussian FWHM in arcsec
+        (at 5400 Angstrom).  None: no seeing.
+    lsf : LSF, float, "auto" or None
+        Line-spread function; a float is sigma in km s-1.  ``"auto"``: the
+        MaNGA LSF (sigma = 74 km s-1) for MaNGA designs on velocity cubes,
+        none otherwise.
+    noise : Noise, optional
+        Noise model; None: noiseless (the cube's ivar is then all zero
+        unless the input had variance).
+    reconstruction : Reconstruction or {"shepard", "drizzle"}
+        How the cube is rebuilt (``"drizzle"`` uses the SAMI 50% drop).
+    grid : (ny, nx), optional
+        Output grid in spaxels (default: covers the footprint).
+    seed : int or numpy.random.Generator, optional
+        Seeds the design's jitter and the noise; the same seed gives the
+        same observation whatever the chunking or scheduler.
+    cosmology : astropy.cosmology.Cosmology, optional
+        Default Planck 2015.
+    overlap : {"exact", "subsample"}
+        Fibre-pixel overlap rule.
+    outside : {"raise", "mask"}
+        Policy for fibres entirely outside the cube.
+
+    Returns
+    -------
+    Observation
+        Lazy ``rss`` and ``cube`` Datasets.
+
+    Examples
+    --------
+    >>> from rifs_xr.synthetic import exponential_disc
+    >>> galaxy = exponential_disc(n_pixels=40, galaxy_id="doc")
+    >>> obs = observe(galaxy.to_dataset(), design="N19", redshift=0.03, seeing=1.5)
+    >>> obs.rss.sizes["fibre"], obs.cube.flux.dims
+    (57, ('channel', 'y', 'x'))
+    """
+    design = as_design(design)
+    placement = Placement(redshift=redshift, cosmology=cosmology)
+    psf = as_seeing(seeing)
+    lsf_cfg = _resolve_lsf(lsf, design, cube.attrs.get("channel_type"))
+    if noise is not None and not isinstance(noise, Noise):
+        raise ValidationError(f"noise must be a Noise or None, got {type(noise).__name__}")
+    recon = as_reconstruction(reconstruction, **({"grid": tuple(grid)} if grid is not None else {}))
+    if lsf_cfg is not None:  # validate against the channel axis before building anything else
+        lsf_cfg.sigma_channel_units(cube["channel"].values, cube.attrs.get("channel_type"), cube.attrs.get("channel_units"))
+    jitter_seed, noise_seed = derive_seeds(seed, 2)
+    rss = observe_fibres(
+        cube, design, placement=placement, seeing=psf, overlap=overlap, outside=outside, seed=jitter_seed
+    )
+    if lsf_cfg is not None:
+        rss = apply_lsf(rss, lsf_cfg)
+    if noise is not None:
+        rss = add_noise(rss, noise, seed=noise_seed, redshift=placement.redshift)
+    reconstructed = reconstruct(rss, recon)
+    provenance = {
+        "rifs_xr_version": __version__,
+        "seed": int(seed) if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) else None,
+        "lsf": "none" if lsf_cfg is None else "gaussian",
+        "noise": "none" if noise is None else "gaussian",
+    }
+    if lsf_cfg is not None:
+        provenance.update({k if k.startswith("lsf") else f"lsf_{k}": v for k, v in lsf_cfg.to_attrs().items()})
+    if noise is not None:
+        provenance.update({k if k.startswith("noise") else f"noise_{k}": v for k, v in noise.to_attrs().items()})
+    rss.attrs.update({k: v for k, v in provenance.items() if v is not None})
+    reconstructed.attrs.update({k: v for k, v in provenance.items() if v is not None})
+    return Observation(rss=rss, cube=reconstructed)

@@ -1,0 +1,427 @@
+"""Tests of the Gaussian line-spread function (rifs_xr.kernels.lsf, rifs_xr.lsf)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import dask
+import dask.array as da
+import numpy as np
+import pytest
+import xarray as xr
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import optimize, special
+
+from rifs_xr.errors import UnitsError, ValidationError
+from rifs_xr.kernels.lsf import (
+    FWHM_TO_SIGMA,
+    SPEED_OF_LIGHT_KMS,
+    channel_edges,
+    convolve_spectra,
+    is_log_spaced,
+    lsf_matrix,
+)
+from rifs_xr.lsf import LSF, apply_lsf, channel_unit_scale
+
+MANGA_FILE = Path("/work/shared/data/manga_dr_test_spectra.fits.gz")
+
+
+# ----------------------------------------------------------------- helpers
+def make_rss(channel, flux, ivar=None, *, channel_type="velocity", units="km s-1", chunks=None):
+    flux = np.atleast_2d(np.asarray(flux, dtype=float))
+    nf = flux.shape[0]
+    data = {"flux": (("fibre", "channel"), flux)}
+    if ivar is not None:
+        data["ivar"] = (("fibre", "channel"), np.broadcast_to(ivar, flux.shape).astype(float))
+    ds = xr.Dataset(
+        data,
+        coords={
+            "fibre": np.arange(nf),
+            "exposure": ("fibre", np.zeros(nf, int)),
+            "x": ("fibre", np.linspace(-1, 1, nf)),
+            "y": ("fibre", np.zeros(nf)),
+            "core_diameter": ("fibre", np.full(nf, 2.0)),
+            "channel": ("channel", np.asarray(channel, dtype=float), {"units": units}),
+        },
+        attrs={"channel_type": channel_type, "channel_units": units},
+    )
+    if chunks is not None:
+        ds = ds.chunk(chunks)
+    return ds
+
+
+def integrated_gaussian(edges, amp, mu, sigma):
+    lo, hi = np.minimum(edges[:-1], edges[1:]), np.maximum(edges[:-1], edges[1:])
+    s2 = math.sqrt(2.0) * abs(sigma)
+    return amp * 0.5 * (special.erf((hi - mu) / s2) - special.erf((lo - mu) / s2))
+
+
+def fit_sigma(edges, profile, mu0, sigma0):
+    p, _ = optimize.curve_fit(
+        integrated_gaussian, edges, profile, p0=[profile.sum(), mu0, sigma0], xtol=1e-12, ftol=1e-12
+    )
+    return abs(p[2]), p
+
+
+def raising_scheduler(*args, **kwargs):
+    raise AssertionError("something was computed while the graph was being built")
+
+
+V_CHAN = np.arange(-800.0, 800.0, 4.0) + 2.0  # 400 velocity channels of 4 km/s
+
+
+# ------------------------------------------------------------ kernel level
+def test_edges_linear_and_log():
+    e = channel_edges(np.array([0.0, 1.0, 3.0]))
+    np.testing.assert_allclose(e, [-0.5, 0.5, 2.0, 4.0])
+    lam = 3600.0 * 10 ** (1e-4 * np.arange(30))
+    assert is_log_spaced(lam) and not is_log_spaced(np.arange(30.0))
+    el = channel_edges(lam)
+    np.testing.assert_allclose(el[1:-1], np.sqrt(lam[1:] * lam[:-1]), rtol=1e-14)
+    np.testing.assert_allclose(el[1:] / el[:-1], 10**1e-4, rtol=1e-12)  # constant ratio including the ends
+    # explicit linear edges on the same grid differ (slightly)
+    assert not np.allclose(channel_edges(lam, spacing="linear"), el, rtol=1e-10, atol=0)
+
+
+def test_matrix_columns_are_exact_gaussian_integrals():
+    c = np.arange(60.0) * 2.0
+    K = lsf_matrix(c, 3.0).toarray()
+    e = channel_edges(c)
+    j = 30
+    want = integrated_gaussian(e, 1.0, c[j], 3.0)
+    want[np.abs(c - c[j]) > 8 * 3.0 + 2.0] = 0.0
+    np.testing.assert_allclose(K[:, j], want, atol=1e-15)
+    assert K[:, j].sum() == pytest.approx(1.0, abs=1e-14)
+    # banded: nothing outside 8 sigma (+1 channel)
+    assert np.all(K[np.abs(c[:, None] - c[None, :]) > 8 * 3.0 + 2.0] == 0)
+
+
+def test_matrix_column_sums_interior_one_edges_lost_and_normalise():
+    c = np.arange(200.0)
+    K = lsf_matrix(c, 5.0)
+    cs = np.asarray(K.sum(axis=0)).ravel()
+    np.testing.assert_allclose(cs[41:-41], 1.0, atol=1e-13)
+    assert cs[0] == pytest.approx(0.5 + 0.5 * special.erf(0.5 / (5 * math.sqrt(2))), abs=1e-12)
+    assert cs[0] < 0.6 and cs[-1] < 0.6
+    Kn = lsf_matrix(c, 5.0, normalise=True)
+    np.testing.assert_allclose(np.asarray(Kn.sum(axis=0)).ravel(), 1.0, atol=1e-13)
+
+
+def test_matrix_zero_sigma_is_identity_and_descending_axis():
+    c = np.linspace(0, 10, 11)
+    np.testing.assert_array_equal(lsf_matrix(c, 0.0).toarray(), np.eye(11))
+    sig = np.linspace(0.5, 2.0, 11)
+    Ka = lsf_matrix(c, sig).toarray()
+    Kd = lsf_matrix(c[::-1], sig[::-1]).toarray()
+    np.testing.assert_allclose(Kd, Ka[::-1, ::-1], atol=1e-16)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    steps=st.lists(st.floats(0.5, 2.0), min_size=80, max_size=120),
+    sigma=st.floats(0.2, 3.0),
+)
+def test_matrix_property_non_uniform_grid(steps, sigma):
+    c = np.concatenate([[0.0], np.cumsum(steps)])
+    K = lsf_matrix(c, sigma)
+    cs = np.asarray(K.sum(axis=0)).ravel()
+    assert np.all(cs <= 1 + 1e-12) and np.all(K.data >= 0)
+    inner = (c - c[0] > 9 * sigma + 2.5) & (c[-1] - c > 9 * sigma + 2.5)
+    np.testing.assert_allclose(cs[inner], 1.0, atol=1e-12)
+    # every column is the Gaussian integrated exactly over the (non-uniform) channel edges
+    e = channel_edges(c)
+    Kd = K.toarray()
+    for j in (0, c.size // 2, c.size - 1):
+        want = integrated_gaussian(e, 1.0, c[j], sigma)
+        np.testing.assert_allclose(Kd[:, j][Kd[:, j] > 0], want[Kd[:, j] > 0], rtol=1e-10, atol=1e-15)
+        assert np.all(want[Kd[:, j] == 0] < 1e-14)
+
+
+# ---------------------------------------------------------- physics checks
+def test_single_channel_line_has_requested_sigma():
+    flux = np.zeros(V_CHAN.size)
+    j = 200
+    flux[j] = 1.0
+    out = apply_lsf(make_rss(V_CHAN, flux), LSF(sigma_kms=74.0)).flux.values[0]
+    e = channel_edges(V_CHAN)
+    sigma, p = fit_sigma(e, out, V_CHAN[j] + 3, 60.0)
+    assert abs(sigma / 74.0 - 1) < 0.005
+    assert abs(sigma / 74.0 - 1) < 1e-6  # exact integration: the fit recovers it essentially exactly
+    assert p[1] == pytest.approx(V_CHAN[j], abs=1e-6)
+    # second moment minus the binning term dv^2/12
+    m1 = (out * V_CHAN).sum() / out.sum()
+    m2 = (out * (V_CHAN - m1) ** 2).sum() / out.sum()
+    assert math.sqrt(m2 - 4.0**2 / 12) == pytest.approx(74.0, rel=0.005)
+    assert math.sqrt(m2) > 74.0  # the binning term is really there
+
+
+def test_gaussian_broadens_in_quadrature():
+    e = channel_edges(V_CHAN)
+    sigma0 = 50.0
+    flux = integrated_gaussian(e, 3.0, 10.0, sigma0)
+    out = apply_lsf(make_rss(V_CHAN, flux), 74.0).flux.values[0]
+    sigma, p = fit_sigma(e, out, 10.0, 80.0)
+    assert sigma == pytest.approx(math.hypot(sigma0, 74.0), rel=0.005)
+    # the input channel content sits at channel centres: one binning term dv^2/12 on top
+    assert sigma == pytest.approx(math.sqrt(sigma0**2 + 74.0**2 + 4.0**2 / 12), rel=2e-5)
+    assert p[0] == pytest.approx(3.0, rel=1e-7)
+    assert out.sum() == pytest.approx(flux.sum(), rel=1e-12)
+
+
+def test_flux_conserved_away_from_edges():
+    rng = np.random.default_rng(0)
+    flux = rng.uniform(0, 1, (3, V_CHAN.size))
+    flux[:, :160] = 0
+    flux[:, -160:] = 0  # nothing within 8 sigma = 592 km/s of the ends
+    out = apply_lsf(make_rss(V_CHAN, flux), 74.0).flux.values
+    np.testing.assert_allclose(out.sum(axis=1), flux.sum(axis=1), rtol=1e-10)
+    # near an end flux leaves the axis (documented)
+    edge = np.zeros(V_CHAN.size)
+    edge[0] = 1.0
+    assert apply_lsf(make_rss(V_CHAN, edge), 74.0).flux.values.sum() < 0.6
+
+
+def test_variance_propagation_exact_and_monte_carlo():
+    chan = np.arange(40.0) * 10.0
+    sigma = 15.0
+    rng = np.random.default_rng(1)
+    var_in = rng.uniform(0.5, 2.0, chan.size)
+    K = lsf_matrix(chan, sigma).toarray()
+    # exact: V_out = (K**2) @ V_in
+    base = make_rss(chan, np.ones((2, chan.size)), 1.0 / var_in)
+    out = apply_lsf(base, sigma)
+    np.testing.assert_allclose(1.0 / out.ivar.values[0], (K**2) @ var_in, rtol=1e-12)
+    # Monte Carlo: many noisy realisations as fibres
+    n = 4000
+    noisy = rng.standard_normal((n, chan.size)) * np.sqrt(var_in)
+    mc = apply_lsf(make_rss(chan, noisy, 1.0 / var_in, chunks={"fibre": 1500, "channel": 7}), sigma)
+    sample_var = mc.flux.values.var(axis=0, ddof=1)
+    predicted = 1.0 / mc.ivar.values[0]
+    # relative sampling error of a variance is sqrt(2 / n) ~ 2.2 %
+    assert np.all(np.abs(sample_var / predicted - 1) < 5 * math.sqrt(2.0 / n))
+    # the variance really shrinks (wrong propagation, e.g. sum k V, would not pass)
+    assert np.all(predicted[5:-5] < 0.6 * var_in.mean())
+
+
+def test_chunked_equals_unchunked_and_lazy():
+    rng = np.random.default_rng(2)
+    flux = rng.normal(1, 0.3, (5, V_CHAN.size))
+    ivar = rng.uniform(1, 4, flux.shape)
+    ivar[1, 50:53] = 0
+    ref = apply_lsf(make_rss(V_CHAN, flux, ivar), LSF(sigma_kms=30.0))
+    chunks = {"fibre": 2, "channel": 37}  # neither divides the shape
+    lazy_in = make_rss(V_CHAN, flux, ivar, chunks=chunks)
+    with dask.config.set(scheduler=raising_scheduler):
+        lazy = apply_lsf(lazy_in, LSF(sigma_kms=30.0))
+    assert isinstance(lazy.flux.data, da.Array) and isinstance(lazy.ivar.data, da.Array)
+    assert lazy.flux.chunks == lazy_in.flux.chunks and lazy.ivar.chunks == lazy_in.ivar.chunks
+    with dask.config.set(scheduler="synchronous"):
+        np.testing.assert_allclose(lazy.flux.values, ref.flux.values, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(lazy.ivar.values, ref.ivar.values, rtol=1e-13, atol=0)
+    other = apply_lsf(make_rss(V_CHAN, flux, ivar, chunks={"fibre": 5, "channel": 101}), LSF(sigma_kms=30.0))
+    np.testing.assert_allclose(other.flux.values, ref.flux.values, rtol=1e-13, atol=1e-15)
+
+
+def test_wavelength_axis_sigma_angstrom_and_units():
+    lam = 5000.0 + 0.5 * np.arange(300)
+    flux = np.zeros(lam.size)
+    flux[150] = 2.0
+    out = apply_lsf(make_rss(lam, flux, channel_type="wavelength", units="Angstrom"), LSF(sigma_angstrom=2.0))
+    sigma, _ = fit_sigma(channel_edges(lam), out.flux.values[0], lam[150], 1.5)
+    assert sigma == pytest.approx(2.0, rel=1e-5)
+    np.testing.assert_allclose(out.lsf_sigma.values, 2.0)
+    assert out.attrs["lsf_sigma_angstrom"] == 2.0 and out.lsf_sigma.attrs["units"] == "Angstrom"
+    # the same spectrum on an axis in nm gives the same result
+    out_nm = apply_lsf(make_rss(lam / 10, flux, channel_type="wavelength", units="nm"), LSF(sigma_angstrom=2.0))
+    np.testing.assert_allclose(out_nm.flux.values, out.flux.values, atol=1e-14)
+    np.testing.assert_allclose(out_nm.lsf_sigma.values, 0.2)
+
+
+def test_log_grid_with_resolving_power():
+    lam = 4000.0 * 10 ** (2e-5 * np.arange(600))  # ~13.8 km/s per channel
+    R = 2000.0
+    flux = np.zeros(lam.size)
+    j = 300
+    flux[j] = 1.0
+    rss = make_rss(lam, flux, channel_type="wavelength", units="Angstrom")
+    out = apply_lsf(rss, LSF(resolving_power=R))
+    want = lam / (R * 2 * math.sqrt(2 * math.log(2)))
+    np.testing.assert_allclose(out.lsf_sigma.values, want, rtol=1e-14)
+    sigma, _ = fit_sigma(channel_edges(lam), out.flux.values[0], lam[j], want[j])
+    assert sigma == pytest.approx(want[j], rel=0.005)
+    assert sigma == pytest.approx(want[j], rel=1e-4)
+    # a constant R is a constant velocity width: same result on the velocity axis
+    assert LSF(resolving_power=R).sigma_channel_units(np.zeros(3), "velocity", "km s-1")[0] == pytest.approx(
+        SPEED_OF_LIGHT_KMS * FWHM_TO_SIGMA / R
+    )
+
+
+def test_velocity_width_on_wavelength_axis_needs_explicit_conversion():
+    lam = 6000.0 + np.arange(200) * 0.4
+    rss = make_rss(lam, np.ones(lam.size), channel_type="wavelength", units="Angstrom")
+    with pytest.raises(UnitsError, match="convert_velocity=True"):
+        apply_lsf(rss, LSF(sigma_kms=74.0))
+    with pytest.raises(UnitsError, match="convert_velocity=True"):
+        apply_lsf(rss, 74.0)  # a bare float means sigma_kms, not converted
+    out = apply_lsf(rss, LSF.manga())
+    np.testing.assert_allclose(out.lsf_sigma.values, lam * 74.0 / 299792.458, rtol=1e-14)
+    assert out.attrs["lsf_convert_velocity"] == 1 and out.attrs["lsf_sigma_kms"] == 74.0
+
+
+@pytest.mark.skipif(not MANGA_FILE.exists(), reason="MaNGA test spectra not available")
+def test_per_channel_resolution_from_real_manga_spectra():
+    from astropy.io import fits
+
+    with fits.open(MANGA_FILE) as hdul:
+        wave = np.asarray(hdul["WAVE"].data, dtype=float)
+        sres = np.asarray(hdul["SRES"].data, dtype=float)
+    assert is_log_spaced(wave, rtol=1e-5)
+    R = sres[0]
+    idx = np.array([300, 1500, 2800, 4200])
+    flux = np.zeros((2, wave.size))
+    flux[0, idx] = 1.0
+    rss = make_rss(wave, flux, channel_type="wavelength", units="Angstrom", chunks={"channel": 1000})
+    out = apply_lsf(rss, LSF(resolution=R))
+    want = wave / (R * 2 * math.sqrt(2 * math.log(2)))
+    np.testing.assert_allclose(out.lsf_sigma.values, want, rtol=1e-14)
+    prof = out.flux.values[0]
+    e = channel_edges(wave)
+    for j in idx:
+        win = slice(j - 15, j + 16)
+        sigma, _ = fit_sigma(e[j - 15 : j + 17], prof[win], wave[j], want[j])
+        assert sigma == pytest.approx(want[j], rel=0.005)
+    assert out.attrs["lsf_resolution_min"] == pytest.approx(R.min())
+    # a fibre of this file has invalid (negative) R: rejected clearly
+    with pytest.raises(ValidationError, match=r"resolution .* must be > 0; 1901 of 4563"):
+        LSF(resolution=sres[5])
+    with pytest.raises(ValidationError, match="channel axis has 100 channels"):
+        apply_lsf(rss.isel(channel=slice(0, 100)), LSF(resolution=R))
+
+
+def test_invalid_channels_excluded_and_renormalised():
+    chan = np.arange(200.0) * 4.0
+    flux = np.full((3, chan.size), 2.0)
+    ivar = np.ones(flux.shape)
+    ivar[0, 100] = 0
+    flux[0, 100] = np.nan  # garbage in an invalid channel must not leak
+    ivar[1, 60:90] = 0  # a wide gap
+    out = apply_lsf(make_rss(chan, flux, ivar), 8.0)  # sigma = 2 channels
+    f, iv = out.flux.values, out.ivar.values
+    assert np.all(np.isfinite(f))
+    # constant spectrum stays constant after renormalisation; a single bad channel is filled in
+    np.testing.assert_allclose(f[0, 20:-20], 2.0, rtol=1e-12)
+    assert np.all(iv[0, 20:-20] > 0)
+    # variance rises next to the bad channel (less weight), compared with the clean fibre
+    assert 1 / iv[0, 100] > 1 / iv[2, 100]
+    # the middle of a wide gap is invalid: flux 0, ivar 0; far from it valid
+    assert np.all(iv[1, 65:85] == 0) and np.all(f[1, 65:85] == 0)
+    assert np.all(iv[1, 95:180] > 0)
+    # strict policy: any output whose kernel touches an invalid input is invalid
+    strict = apply_lsf(make_rss(chan, flux, ivar), 8.0, max_invalid_fraction=0.0)
+    bad = np.flatnonzero(strict.ivar.values[0] == 0)
+    assert bad.min() < 100 < bad.max() and 10 <= bad.size <= 40
+    # with everything valid, the masked path equals the plain product
+    clean = apply_lsf(make_rss(chan, flux[2:], ivar[2:]), 8.0).flux.values
+    plain = apply_lsf(make_rss(chan, flux[2:]), 8.0).flux.values
+    np.testing.assert_array_equal(clean, plain)
+
+
+def test_convolve_spectra_matches_dense_formula():
+    chan = np.arange(30.0)
+    K = lsf_matrix(chan, 1.5)
+    rng = np.random.default_rng(3)
+    f = rng.normal(size=(4, 30))
+    iv = rng.uniform(0.5, 2, (4, 30))
+    iv[2, 10] = 0
+    fo, ivo = convolve_spectra(f, K, iv)
+    Kd = K.toarray()
+    np.testing.assert_allclose(fo[[0, 1, 3]], f[[0, 1, 3]] @ Kd.T, rtol=1e-12, atol=1e-14)
+    m = iv[2] > 0
+    w, u = Kd.sum(axis=1), Kd @ (~m)
+    scale = w / (w - u)
+    np.testing.assert_allclose(fo[2], (Kd @ np.where(m, f[2], 0)) * scale, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ivo[2], 1 / (((Kd**2) @ np.where(m, 1 / np.where(m, iv[2], 1.0), 0)) * scale**2), rtol=1e-12)
+
+
+def test_apply_twice_adds_in_quadrature_and_none_is_copy():
+    rss = make_rss(V_CHAN, np.ones(V_CHAN.size))
+    twice = apply_lsf(apply_lsf(rss, 30.0), 40.0)
+    np.testing.assert_allclose(twice.lsf_sigma.values, 50.0)
+    once = apply_lsf(rss, 30.0).chunk({"channel": 33})  # chunks the lsf_sigma coordinate too
+    with dask.config.set(scheduler=raising_scheduler):
+        lazy_twice = apply_lsf(once, 40.0)
+    np.testing.assert_allclose(lazy_twice.lsf_sigma.values, 50.0)
+    np.testing.assert_allclose(lazy_twice.flux.values, twice.flux.values, rtol=1e-13)
+    same = apply_lsf(rss, None)
+    assert same.attrs["lsf_model"] == "none" and "lsf_model" not in rss.attrs
+    np.testing.assert_array_equal(same.flux.values, rss.flux.values)
+    ident = apply_lsf(rss, LSF(sigma_kms=0.0))
+    np.testing.assert_array_equal(ident.flux.values, rss.flux.values)
+
+
+def test_manga_preset_and_attrs():
+    lsf = LSF.manga()
+    assert lsf == LSF(sigma_kms=74.0, convert_velocity=True)
+    assert hash(LSF(resolution=np.ones(3))) == hash(LSF(resolution=np.ones(3)))
+    assert LSF(resolution=np.ones(3)) != LSF(resolution=np.full(3, 2.0))
+    out = apply_lsf(make_rss(V_CHAN, np.ones(V_CHAN.size)), lsf)
+    assert out.attrs["lsf_model"] == "gaussian" and out.attrs["lsf_kind"] == "sigma_kms"
+    assert out.attrs["channel_type"] == "velocity"  # provenance of the input kept
+    r = np.linspace(1800, 2200, 5)
+    assert LSF(resolution=r).resolution.flags.writeable is False
+
+
+# -------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"sigma_kms": -1.0}, "sigma_kms must be >= 0"),
+        ({"sigma_angstrom": -0.1}, "sigma_angstrom must be >= 0"),
+        ({"sigma_kms": float("nan")}, "finite"),
+        ({"resolving_power": 0.0}, "resolving_power must be > 0"),
+        ({"resolving_power": -5.0}, "resolving_power must be > 0"),
+        ({"resolution": np.array([2000.0, 0.0])}, "must be > 0"),
+        ({"resolution": np.ones((2, 2))}, "1-D"),
+        ({}, "exactly one"),
+        ({"sigma_kms": 70.0, "resolving_power": 2000.0}, "exactly one"),
+        ({"resolving_power": 2000.0, "convert_velocity": True}, "applies only to sigma_kms"),
+        ({"sigma_kms": 70.0, "convert_velocity": "yes"}, "True or False"),
+    ],
+)
+def test_lsf_validation(kwargs, match):
+    with pytest.raises(ValidationError, match=match):
+        LSF(**kwargs)
+
+
+def test_apply_validation():
+    lam = 5000.0 + np.arange(50.0)
+    vel = make_rss(V_CHAN, np.ones(V_CHAN.size))
+    with pytest.raises(UnitsError, match="velocity channel axis"):
+        apply_lsf(vel, LSF(sigma_angstrom=1.0))
+    with pytest.raises(UnitsError, match="not a unit astropy can parse"):
+        apply_lsf(make_rss(V_CHAN, np.ones(V_CHAN.size), units="furlongs per fortnight!"), 74.0)
+    with pytest.raises(UnitsError, match="needs a speed"):
+        apply_lsf(make_rss(V_CHAN, np.ones(V_CHAN.size), units="Angstrom"), 74.0)
+    with pytest.raises(ValidationError, match="'velocity' or 'wavelength'"):
+        apply_lsf(make_rss(np.arange(10.0), np.ones(10), channel_type="age", units="Gyr"), 1.0)
+    with pytest.raises(ValidationError, match="resolution has 3 values"):
+        apply_lsf(make_rss(lam, np.ones(50), channel_type="wavelength", units="Angstrom"), LSF(resolution=[1.0, 2, 3]))
+    with pytest.raises(ValidationError, match="sigma_kms must be >= 0"):
+        apply_lsf(vel, -3.0)
+    with pytest.raises(ValidationError, match="lsf must be an LSF"):
+        apply_lsf(vel, "74")
+    with pytest.raises(ValidationError, match="max_invalid_fraction"):
+        apply_lsf(vel, 74.0, max_invalid_fraction=1.0)
+    no_type = vel.copy()
+    del no_type.attrs["channel_type"]
+    with pytest.raises(ValidationError, match="channel_type"):
+        apply_lsf(no_type, 74.0)
+    with pytest.raises(ValidationError, match="strictly increasing"):
+        lsf_matrix(np.array([0.0, 1.0, 1.0, 2.0]), 1.0)
+    with pytest.raises(ValidationError, match="one value per channel"):
+        lsf_matrix(np.arange(5.0), np.ones(4))
+    with pytest.raises(ValidationError, match="truncate"):
+        lsf_matrix(np.arange(5.0), 1.0, truncate=0.5)
+    assert channel_unit_scale("velocity", "m s-1") == pytest.approx(1000.0)
