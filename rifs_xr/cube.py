@@ -6,27 +6,38 @@ FITS cube with a spectral WCS, a netCDF/HDF5 file or a Zarr store) it returns
 the same thing:
 
 * data variable ``flux`` with dims ``(channel, y, x)`` and, when given,
-  ``variance`` or ``ivar``;
+  ``variance`` or ``ivar`` (and ``mask``, see below);
 * coordinate ``channel`` in km s-1 (velocity cubes), Angstrom (wavelength
   cubes) or the units of another named quantity; ``x`` and ``y`` pixel
   centres in kpc measured from the field centre, ``x[j] = (j + 0.5 - nx/2) p``;
-* attrs ``pixel_scale_kpc``, ``channel_type`` and ``channel_units``;
+* attrs ``pixel_scale_kpc``, ``channel_type``, ``channel_units`` and
+  ``nonfinite_policy``;
 * dask-backed, chunked over ``channel`` only (spatial axes whole), nothing
   read or computed until asked.
 
-Validation happens before anything is computed.  Non-finite values cannot be
-found without reading the data, so they follow an explicit policy
-(``nonfinite=``): ``"raise"`` (default) checks in-memory arrays at once and
-lazy arrays when their blocks are computed (the error then names the first
-offending channel), ``"mask"`` replaces them with 0 and adds a boolean
-``mask`` variable (True = invalid pixel-channel) that later stages honour.
+Validation of shapes, coordinates, units and metadata happens before anything
+is computed.  Non-finite values cannot be found without reading the data, so
+they follow an explicit policy (``nonfinite=``):
+
+``"raise"`` (default)
+    In-memory numpy arrays are checked at once; lazy arrays (dask, files) are
+    checked block by block when computed, and the error names the first
+    offending channel.
+``"mask"``
+    NaN/inf values (in ``flux``, ``variance`` or ``ivar``) are replaced by 0
+    and a boolean ``mask`` variable (True = invalid pixel-channel) is added,
+    which later stages honour.
+
+Negative ``variance`` or ``ivar`` values are always an error (immediately for
+numpy arrays, at compute time for lazy ones).
 """
 
 from __future__ import annotations
 
+import math
 import os
+import warnings
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import astropy.units as u
@@ -34,7 +45,7 @@ import dask.array as da
 import numpy as np
 import xarray as xr
 
-from ._dask import resolve_channel_chunks
+from ._dask import channel_block_size, resolve_channel_chunks
 from ._validate import one_of, positive
 from .errors import InputFormatError, UnitsError, ValidationError
 
@@ -44,11 +55,19 @@ __all__ = ["open_cube", "channel_kind", "CHANNEL_UNITS", "FitsLazyArray"]
 CHANNEL_UNITS: dict[str, str] = {"velocity": "km s-1", "wavelength": "Angstrom"}
 
 _NONFINITE_POLICIES = ("raise", "mask")
-_FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz")
+_FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz")
 _NETCDF_SUFFIXES = (".nc", ".nc4", ".h5", ".hdf5", ".he5", ".cdf")
+_DERIVED_ATTRS = ("pixel_scale_kpc", "channel_type", "channel_units", "nonfinite_policy")
+_MASK_ATTRS = {"long_name": "invalid pixel-channel (True = masked)"}
+_BITPIX_DTYPES = {8: "u1", 16: "i2", 32: "i4", 64: "i8", -32: "f4", -64: "f8"}
+
+
+# --------------------------------------------------------------------------- units and channels
 
 
 def _parse_unit(text: Any, name: str) -> u.UnitBase:
+    if isinstance(text, u.UnitBase):
+        return text
     if text is None or (isinstance(text, str) and not text.strip()):
         raise UnitsError(
             f"{name} is missing: give the units of the channel axis, e.g. 'km s-1' for velocity"
@@ -62,8 +81,30 @@ def _parse_unit(text: Any, name: str) -> u.UnitBase:
         ) from None
 
 
+def _unit_string(unit: u.UnitBase) -> str:
+    """CF-style unit string that parses back (``"1"`` for dimensionless)."""
+    if unit == u.dimensionless_unscaled:
+        return "1"
+    return unit.to_string()
+
+
 def channel_kind(channel_units: str) -> str | None:
     """Physical type of a channel unit: ``"velocity"``, ``"wavelength"`` or None.
+
+    Parameters
+    ----------
+    channel_units : str or astropy unit
+        A unit in astropy syntax.
+
+    Returns
+    -------
+    str or None
+        ``"velocity"``, ``"wavelength"``, or None for any other quantity.
+
+    Raises
+    ------
+    UnitsError
+        If the unit is missing or not understood.
 
     Examples
     --------
@@ -81,18 +122,33 @@ def channel_kind(channel_units: str) -> str | None:
 def _normalise_channel(
     channel: Any, channel_units: Any, channel_type: str | None, n_channel: int
 ) -> tuple[np.ndarray, str, str]:
-    """Validate the channel axis and convert it to canonical units."""
+    """Validate the channel axis and convert it to canonical units.
+
+    Returns the channel centres, the channel type and the units string.
+    """
     if channel is None:
         raise ValidationError(
             "channel is missing: give the 1-D channel centres (e.g. velocities in km s-1) with channel="
         )
+    if isinstance(channel, u.Quantity):
+        if channel_units is None:
+            channel_units = channel.unit
+        try:
+            channel = channel.to_value(_parse_unit(channel_units, "channel_units"))
+        except u.UnitConversionError:
+            raise UnitsError(
+                f"channel is in {channel.unit} but channel_units={channel_units!r}; give compatible units"
+            ) from None
     try:
-        values = np.asarray(channel, dtype=float)
+        values = np.array(channel, dtype=float)
     except (TypeError, ValueError):
-        raise ValidationError(f"channel must be numeric channel centres, got {type(channel).__name__}") from None
+        raise ValidationError(
+            f"channel must be numeric channel centres, got {type(channel).__name__}"
+        ) from None
     if values.ndim != 1 or values.size != n_channel:
         raise ValidationError(
-            f"channel must be 1-D with one centre per channel ({n_channel}), got shape {values.shape}"
+            f"channel must be 1-D with one centre per channel ({n_channel}), got shape {values.shape};"
+            " give one centre per plane of the cube's first axis"
         )
     if not np.all(np.isfinite(values)):
         raise ValidationError("channel centres must be finite; found NaN or inf")
@@ -101,28 +157,42 @@ def _normalise_channel(
         if np.any(steps == 0):
             k = int(np.flatnonzero(steps == 0)[0])
             raise ValidationError(
-                f"channel coordinates are duplicated (channel {k} and {k + 1} are both {values[k]!r});"
+                f"channel coordinates are duplicated (channels {k} and {k + 1} are both {values[k]!r});"
                 " channel centres must be strictly increasing"
             )
         if np.any(steps < 0):
-            hint = " (it is descending: reverse the cube with cube[::-1] and the channels)" if np.all(steps < 0) else ""
+            if np.all(steps < 0):
+                hint = (
+                    "; they are descending: reverse the channel axis of the data and the channel"
+                    " centres (e.g. cube[::-1] with channel[::-1])"
+                )
+            else:
+                k = int(np.flatnonzero(steps < 0)[0])
+                hint = f"; channel {k + 1} ({values[k + 1]!r}) is below channel {k} ({values[k]!r})"
             raise ValidationError(f"channel coordinates must be strictly increasing{hint}")
     unit = _parse_unit(channel_units, "channel_units")
-    kind = channel_kind(str(unit)) if unit != u.dimensionless_unscaled else None
+    if channel_type is not None and (not isinstance(channel_type, str) or not channel_type.strip()):
+        raise ValidationError(f"channel_type must be a non-empty string, got {channel_type!r}")
+    kind = channel_kind(unit) if unit != u.dimensionless_unscaled else None
     if kind is not None:
         if channel_type is not None and channel_type != kind:
             raise UnitsError(
-                f"channel_type={channel_type!r} contradicts channel_units={channel_units!r}, which is a {kind}"
+                f"channel_type={channel_type!r} contradicts channel_units={str(channel_units)!r}, which is a"
+                f" {kind}; drop channel_type or fix the units"
             )
         canonical = CHANNEL_UNITS[kind]
         values = (values * unit).to_value(u.Unit(canonical))
         return values, kind, canonical
     if channel_type is None or channel_type in CHANNEL_UNITS:
         raise UnitsError(
-            f"channel_units={channel_units!r} is neither a velocity nor a wavelength; for another"
-            " quantity (age, metallicity...) also give channel_type='<name of the quantity>'"
+            f"channel_units={str(channel_units)!r} is neither a velocity nor a wavelength"
+            + (f" (but channel_type={channel_type!r})" if channel_type is not None else "")
+            + "; for another quantity (age, metallicity...) also give channel_type='<name of the quantity>'"
         )
-    return values, str(channel_type), unit.to_string()
+    return values, str(channel_type), _unit_string(unit)
+
+
+# --------------------------------------------------------------------------- lazy FITS access
 
 
 class FitsLazyArray:
@@ -130,7 +200,15 @@ class FitsLazyArray:
 
     Each ``__getitem__`` opens the file (memory-mapped when uncompressed),
     slices, and closes it, so the array can travel to dask workers and no
-    more than the requested slice is read.
+    more than the requested slice is read.  Integer data with ``BSCALE`` /
+    ``BZERO`` are scaled slice by slice (``BLANK`` becomes NaN).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The FITS file.
+    hdu : int or str
+        Index or name of the image HDU.
 
     Examples
     --------
@@ -147,39 +225,70 @@ class FitsLazyArray:
 
         self.path = os.fspath(path)
         self.hdu = hdu
-        with fits.open(self.path, memmap=True) as hdul:
+        with fits.open(self.path, memmap=True, do_not_scale_image_data=True) as hdul:
             header = hdul[hdu].header
-            naxis = header.get("NAXIS", 0)
+            naxis = int(header.get("NAXIS", 0))
             if naxis == 0:
                 raise InputFormatError(f"FITS HDU {hdu!r} of {self.path} holds no image data")
             self.shape = tuple(int(header[f"NAXIS{k}"]) for k in range(naxis, 0, -1))
-            bitpix = header["BITPIX"]
-            scaled = "BSCALE" in header or "BZERO" in header
-            self.dtype = np.dtype(
-                {8: "u1", 16: "i2", 32: "i4", 64: "i8", -32: "f4", -64: "f8"}[bitpix] if not scaled else "f8"
-            ).newbyteorder("=")
+            bitpix = int(header["BITPIX"])
+            self._bscale = float(header.get("BSCALE", 1.0))
+            self._bzero = float(header.get("BZERO", 0.0))
+            self._blank = header.get("BLANK") if bitpix > 0 else None
+        self._scaled = self._bscale != 1.0 or self._bzero != 0.0 or self._blank is not None
+        raw = np.dtype(_BITPIX_DTYPES[bitpix])
+        self.dtype = np.dtype("f8") if self._scaled else raw.newbyteorder("=")
         self.ndim = len(self.shape)
+        self._mtime = os.path.getmtime(self.path)
+
+    def __dask_tokenize__(self):
+        return ("FitsLazyArray", self.path, self.hdu, self.shape, str(self.dtype), self._mtime)
 
     def __getitem__(self, key):
         from astropy.io import fits
 
-        with fits.open(self.path, memmap=True) as hdul:
-            data = hdul[self.hdu].data
-            if data is None or data.shape != self.shape:
-                raise InputFormatError(
-                    f"FITS file {self.path} changed or is truncated: HDU {self.hdu!r} has shape"
-                    f" {None if data is None else data.shape}, expected {self.shape}"
-                )
-            return np.array(data[key], dtype=self.dtype)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                with fits.open(self.path, memmap=True, do_not_scale_image_data=True) as hdul:
+                    data = hdul[self.hdu].data
+                    if data is None or data.shape != self.shape:
+                        raise InputFormatError(
+                            f"FITS file {self.path} changed since it was opened: HDU {self.hdu!r} has shape"
+                            f" {None if data is None else data.shape}, expected {self.shape}; open it again"
+                        )
+                    raw = np.array(data[key])
+        except InputFormatError:
+            raise
+        except Exception as err:  # truncated or corrupt data: astropy raises many types
+            raise InputFormatError(
+                f"cannot read the data of FITS file {self.path} (HDU {self.hdu!r}): {err}; is the file"
+                " complete?"
+            ) from None
+        if not self._scaled:
+            return raw.astype(self.dtype, copy=False)
+        out = raw.astype(np.float64)
+        if self._blank is not None:
+            out[raw == self._blank] = np.nan
+        return out * self._bscale + self._bzero
+
+    def __repr__(self) -> str:
+        return f"FitsLazyArray({self.path!r}, hdu={self.hdu!r}, shape={self.shape}, dtype={self.dtype})"
+
+
+# --------------------------------------------------------------------------- block checks
+
+
+def _bad_channels(block: np.ndarray) -> np.ndarray:
+    return np.flatnonzero(~np.isfinite(block).reshape(block.shape[0], -1).all(axis=1))
 
 
 def _check_finite_block(block: np.ndarray, name: str, block_info=None) -> np.ndarray:
     if not np.all(np.isfinite(block)):
         where = ""
-        if block_info is not None:
+        if block_info is not None and 0 in block_info:
             start = block_info[0]["array-location"][0][0]
-            bad = np.flatnonzero(~np.isfinite(block).reshape(block.shape[0], -1).all(axis=1))
-            where = f" (channel {start + int(bad[0])})"
+            where = f" (channel {start + int(_bad_channels(block)[0])})"
         raise ValidationError(
             f"{name} contains NaN or inf{where}; clean the input or open it with nonfinite='mask'"
             " to treat those values as masked"
@@ -189,7 +298,9 @@ def _check_finite_block(block: np.ndarray, name: str, block_info=None) -> np.nda
 
 def _check_variance_block(block: np.ndarray, name: str) -> np.ndarray:
     if np.any(block < 0):
-        raise ValidationError(f"{name} has negative values ({float(np.nanmin(block))!r}); variance must be >= 0")
+        raise ValidationError(
+            f"{name} has negative values (minimum {float(np.nanmin(block))!r}); {name} must be >= 0"
+        )
     return block
 
 
@@ -208,14 +319,14 @@ def _validate_variable(
     if eager is not None:
         if policy == "raise" and not np.all(np.isfinite(eager)):
             bad = int(np.count_nonzero(~np.isfinite(eager)))
-            channel = int(np.flatnonzero(~np.isfinite(eager).reshape(eager.shape[0], -1).all(axis=1))[0])
+            channel = int(_bad_channels(eager)[0])
             raise ValidationError(
                 f"{name} contains {bad} NaN or inf values (first in channel {channel}); clean the input"
                 " or pass nonfinite='mask' to treat them as masked"
             )
-        if is_variance and np.any(np.asarray(eager) < 0):
+        if is_variance and np.any(eager < 0):
             raise ValidationError(
-                f"{name} has negative values (minimum {float(np.nanmin(eager))!r}); variance must be >= 0"
+                f"{name} has negative values (minimum {float(np.nanmin(eager))!r}); {name} must be >= 0"
             )
         return array
     if policy == "raise":
@@ -225,67 +336,118 @@ def _validate_variable(
     return array
 
 
+def _array_like(name: str, value: Any) -> Any:
+    """Leave lazy arrays alone, turn anything else into a numpy array."""
+    if isinstance(value, (da.Array, FitsLazyArray, np.ndarray)):
+        return value
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError) as err:
+        raise ValidationError(f"{name} must be an array, got {type(value).__name__} ({err})") from None
+
+
+# --------------------------------------------------------------------------- the common builder
+
+
 def _build(
     flux: Any,
     *,
-    channel: Any,
-    channel_units: Any,
-    pixel_scale_kpc: Any,
-    channel_type: str | None,
-    variance: Any,
-    ivar: Any,
-    mask: Any,
-    attrs: Mapping[str, Any] | None,
-    chunks: int | None,
-    block_bytes: int | None,
-    nonfinite: str,
+    channel: Any = None,
+    channel_units: Any = None,
+    pixel_scale_kpc: Any = None,
+    channel_type: str | None = None,
+    variance: Any = None,
+    ivar: Any = None,
+    mask: Any = None,
+    attrs: Mapping[str, Any] | None = None,
+    chunks: int | None = None,
+    block_bytes: int | None = None,
+    nonfinite: str = "raise",
+    var_attrs: Mapping[str, Mapping[str, Any]] | None = None,
+    masked_before: bool = False,
 ) -> xr.Dataset:
+    """Validate everything that can be validated without reading data, then wrap lazily.
+
+    ``masked_before`` says the data (an earlier output of this function) were
+    already cleaned with ``nonfinite="mask"``, which is then what the
+    ``nonfinite_policy`` attribute keeps recording.
+    """
     policy = one_of("nonfinite", nonfinite, _NONFINITE_POLICIES)
+    flux = _array_like("flux", flux)
     shape = tuple(getattr(flux, "shape", ()))
     if len(shape) != 3:
         raise ValidationError(
             f"a cube must be 3-D (channel, y, x); got {len(shape)}-D data of shape {shape}"
         )
+    if any(not isinstance(n, (int, np.integer)) for n in shape):
+        raise ValidationError(f"the cube's shape must be known before computing, got {shape}; call compute_chunk_sizes()")
     if min(shape) < 1:
         raise ValidationError(f"a cube must have at least one channel and one pixel, got shape {shape}")
-    if variance is not None and ivar is not None:
-        raise ValidationError("give either variance= or ivar=, not both")
-    scale = positive("pixel_scale_kpc", pixel_scale_kpc, unit="kpc") if pixel_scale_kpc is not None else None
-    if scale is None:
-        raise ValidationError("pixel_scale_kpc is missing: give the physical size of one pixel in kpc")
-    values, kind, units = _normalise_channel(channel, channel_units, channel_type, shape[0])
     dtype = np.dtype(getattr(flux, "dtype", np.float64))
+    if not (np.issubdtype(dtype, np.number) or dtype == bool) or np.issubdtype(dtype, np.complexfloating):
+        raise ValidationError(f"cube data must be real numbers, got dtype {dtype}")
+    if variance is not None and ivar is not None:
+        raise ValidationError("give either variance= or ivar=, not both (ivar = 1 / variance)")
+    if pixel_scale_kpc is None:
+        raise ValidationError("pixel_scale_kpc is missing: give the physical size of one pixel in kpc")
+    if isinstance(pixel_scale_kpc, u.Quantity):
+        try:
+            pixel_scale_kpc = pixel_scale_kpc.to_value(u.kpc)
+        except u.UnitConversionError:
+            raise UnitsError(f"pixel_scale_kpc={pixel_scale_kpc!r} is not a length") from None
+    if isinstance(pixel_scale_kpc, bool):
+        raise ValidationError(f"pixel_scale_kpc must be a number of kpc, got {pixel_scale_kpc!r}")
+    scale = positive("pixel_scale_kpc", pixel_scale_kpc, unit="kpc")
+    values, kind, units = _normalise_channel(channel, channel_units, channel_type, shape[0])
+    if attrs is not None and not isinstance(attrs, Mapping):
+        raise ValidationError(f"attrs must be a mapping (dict), got {type(attrs).__name__}")
     if not np.issubdtype(dtype, np.floating):
         dtype = np.dtype(np.float64)
+    if block_bytes is not None:  # validate the budget even when chunks= decides the size
+        channel_block_size(shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
     size = resolve_channel_chunks(chunks, shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
+    var_attrs = var_attrs or {}
 
     def prepare(name: str, array: Any, is_variance: bool) -> da.Array:
-        if tuple(getattr(array, "shape", ())) != shape:
-            raise ValidationError(f"{name} must have the shape of flux {shape}, got {getattr(array, 'shape', None)}")
-        eager = np.asarray(array) if isinstance(array, np.ndarray) else None
+        array = _array_like(name, array)
+        got = tuple(getattr(array, "shape", ()))
+        if got != shape:
+            raise ValidationError(f"{name} must have the shape of flux {shape}, got {got}")
+        arr_dtype = np.dtype(array.dtype)
+        if not (np.issubdtype(arr_dtype, np.number) or arr_dtype == bool) or np.issubdtype(
+            arr_dtype, np.complexfloating
+        ):
+            raise ValidationError(f"{name} must hold real numbers, got dtype {arr_dtype}")
+        eager = array if isinstance(array, np.ndarray) else None
         lazy = _as_dask(array, size)
         if not np.issubdtype(lazy.dtype, np.floating):
             lazy = lazy.astype(np.float64)
         return _validate_variable(name, lazy, eager, policy, is_variance)
 
-    data_vars: dict[str, Any] = {}
     flux_lazy = prepare("flux", flux, False)
-    extra = {"variance": variance, "ivar": ivar}
-    lazies = {name: prepare(name, arr, True) for name, arr in extra.items() if arr is not None}
+    extras = {
+        name: prepare(name, arr, True) for name, arr in (("variance", variance), ("ivar", ivar)) if arr is not None
+    }
+    mask_lazy = None
+    if mask is not None:
+        mask = _array_like("mask", mask)
+        if tuple(getattr(mask, "shape", ())) != shape:
+            raise ValidationError(f"mask must have the shape of flux {shape}, got {getattr(mask, 'shape', None)}")
+        mask_lazy = _as_dask(mask, size).astype(bool)
     if policy == "mask":
         invalid = ~da.isfinite(flux_lazy)
-        for name, lazy in lazies.items():
+        for lazy in extras.values():
             invalid = invalid | ~da.isfinite(lazy)
-        if mask is not None:
-            invalid = invalid | _as_dask(mask, size).astype(bool)
+        mask_lazy = invalid if mask_lazy is None else (mask_lazy | invalid)
         flux_lazy = da.where(invalid, 0, flux_lazy).astype(flux_lazy.dtype)
-        lazies = {name: da.where(invalid, 0, lazy).astype(lazy.dtype) for name, lazy in lazies.items()}
-        data_vars["mask"] = (("channel", "y", "x"), invalid, {"long_name": "invalid pixel-channel (True = masked)"})
-    elif mask is not None:
-        data_vars["mask"] = (("channel", "y", "x"), _as_dask(mask, size).astype(bool), {"long_name": "invalid pixel-channel (True = masked)"})
-    data_vars["flux"] = (("channel", "y", "x"), flux_lazy, {})
-    for name, lazy in lazies.items():
-        data_vars[name] = (("channel", "y", "x"), lazy, {})
+        extras = {name: da.where(invalid, 0, lazy).astype(lazy.dtype) for name, lazy in extras.items()}
+
+    dims = ("channel", "y", "x")
+    data_vars: dict[str, Any] = {"flux": (dims, flux_lazy, dict(var_attrs.get("flux", {})))}
+    for name, lazy in extras.items():
+        data_vars[name] = (dims, lazy, dict(var_attrs.get(name, {})))
+    if mask_lazy is not None:
+        data_vars["mask"] = (dims, mask_lazy, {**var_attrs.get("mask", {}), **_MASK_ATTRS})
 
     ny, nx = shape[1], shape[2]
     coords = {
@@ -293,105 +455,194 @@ def _build(
         "y": ("y", (np.arange(ny) + 0.5 - ny / 2) * scale, {"units": "kpc", "long_name": "offset from field centre along rows"}),
         "x": ("x", (np.arange(nx) + 0.5 - nx / 2) * scale, {"units": "kpc", "long_name": "offset from field centre along columns"}),
     }
-    out_attrs = dict(attrs or {})
-    out_attrs.update({"pixel_scale_kpc": scale, "channel_type": kind, "channel_units": units, "nonfinite_policy": policy})
-    ds = xr.Dataset(data_vars, coords=coords, attrs=out_attrs)
-    # keep order: flux first
-    return ds[["flux", *[v for v in ds.data_vars if v != "flux"]]]
+    out_attrs = {k: v for k, v in dict(attrs or {}).items() if k not in _DERIVED_ATTRS}
+    recorded = "mask" if (masked_before and mask_lazy is not None) else policy
+    out_attrs.update({"pixel_scale_kpc": scale, "channel_type": kind, "channel_units": units, "nonfinite_policy": recorded})
+    return xr.Dataset(data_vars, coords=coords, attrs=out_attrs)
+
+
+# --------------------------------------------------------------------------- xarray sources
 
 
 def _spacing(coord: np.ndarray, name: str) -> float:
-    steps = np.diff(np.asarray(coord, dtype=float))
-    if steps.size == 0:
-        raise ValidationError(f"cannot infer the pixel scale from a single {name} coordinate; give pixel_scale_kpc=")
-    if not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
+    try:
+        values = np.asarray(coord, dtype=float)
+    except (TypeError, ValueError):
+        raise ValidationError(f"the {name} coordinate must be numeric pixel centres") from None
+    steps = np.diff(values)
+    if not np.all(np.isfinite(steps)) or steps[0] == 0 or not np.allclose(steps, steps[0], rtol=1e-6, atol=0):
         raise ValidationError(
-            f"pixels must be uniform: {name} spacing varies from {steps.min()!r} to {steps.max()!r};"
-            " resample onto a regular grid first"
+            f"pixels must be uniform: the {name} coordinate spacing varies from {np.nanmin(steps)!r} to"
+            f" {np.nanmax(steps)!r}; resample onto a regular grid first"
         )
     return float(steps[0])
 
 
-def _from_xarray(obj: xr.Dataset | xr.DataArray, kw: dict[str, Any]) -> xr.Dataset:
+def _from_xarray(obj: xr.Dataset | xr.DataArray, opts: dict[str, Any], variable: str | None) -> xr.Dataset:
     if isinstance(obj, xr.DataArray):
-        name = obj.name or "flux"
-        obj = obj.to_dataset(name="flux" if name not in ("flux",) else name)
-    variable = kw.pop("variable", None)
+        ds = obj.to_dataset(name="flux")
+        ds.attrs = dict(obj.attrs)
+        ds["flux"].attrs = {}
+        obj, variable = ds, "flux"
     if variable is None:
         if "flux" in obj.data_vars:
             variable = "flux"
         else:
-            cubes = [k for k, v in obj.data_vars.items() if v.ndim == 3]
+            cubes = [k for k, v in obj.data_vars.items() if v.ndim == 3 and k not in ("variance", "ivar", "mask")]
             if len(cubes) != 1:
                 raise ValidationError(
-                    f"cannot tell which variable is the cube: 3-D variables are {cubes}; pass variable='name'"
+                    f"cannot tell which variable is the cube: the 3-D variables are {cubes}; pass variable='name'"
                 )
             variable = cubes[0]
     if variable not in obj.data_vars:
         raise ValidationError(f"variable {variable!r} not found; available: {list(obj.data_vars)}")
     flux = obj[variable]
     if flux.ndim != 3:
-        raise ValidationError(f"a cube must be 3-D (channel, y, x); {variable!r} has dims {flux.dims}")
+        raise ValidationError(
+            f"a cube must be 3-D (channel, y, x); {variable!r} is {flux.ndim}-D with dims {flux.dims}"
+        )
     cdim, ydim, xdim = flux.dims
-    attrs = {k: v for k, v in obj.attrs.items() if k not in ("pixel_scale_kpc", "channel_type", "channel_units", "nonfinite_policy")}
-    channel = kw.pop("channel", None)
-    channel_units = kw.pop("channel_units", None)
+
+    channel, channel_units = opts["channel"], opts["channel_units"]
     if channel is None and cdim in obj.coords:
         channel = obj[cdim].values
+        if channel_units is None:
+            channel_units = obj[cdim].attrs.get("units")
     if channel_units is None:
-        channel_units = obj[cdim].attrs.get("units") if cdim in obj.coords else None
-        channel_units = channel_units or obj.attrs.get("channel_units")
-    channel_type = kw.pop("channel_type", None) or obj.attrs.get("channel_type")
-    scale = kw.pop("pixel_scale_kpc", None) or obj.attrs.get("pixel_scale_kpc")
-    if xdim in obj.coords and ydim in obj.coords and obj[xdim].size > 1 and obj[ydim].size > 1:
-        sx, sy = _spacing(obj[xdim].values, xdim), _spacing(obj[ydim].values, ydim)
-        if not np.isclose(abs(sx), abs(sy), rtol=1e-6):
-            raise ValidationError(f"pixels must be square: x spacing {sx!r} differs from y spacing {sy!r}")
-        xunits = obj[xdim].attrs.get("units")
-        if scale is None and xunits is not None:
-            try:
-                scale = (abs(sx) * u.Unit(xunits)).to_value(u.kpc)
-            except (ValueError, u.UnitConversionError):
-                raise UnitsError(f"x coordinate units {xunits!r} are not a length; give pixel_scale_kpc=") from None
+        channel_units = obj.attrs.get("channel_units")
+    channel_type = opts["channel_type"] if opts["channel_type"] is not None else obj.attrs.get("channel_type")
+
+    spacing: dict[str, float] = {}
+    for dim in (xdim, ydim):
+        if dim in obj.coords and obj[dim].ndim == 1 and obj[dim].size > 1:
+            spacing[dim] = abs(_spacing(obj[dim].values, dim))
+    if len(spacing) == 2 and not np.isclose(spacing[xdim], spacing[ydim], rtol=1e-6, atol=0):
+        raise ValidationError(
+            f"pixels must be square: {xdim} spacing {spacing[xdim]!r} differs from {ydim} spacing"
+            f" {spacing[ydim]!r}; resample onto square pixels first"
+        )
+    scale = opts["pixel_scale_kpc"]
+    if scale is None:
+        scale = obj.attrs.get("pixel_scale_kpc")
+    if scale is None and spacing:
+        dim = xdim if xdim in spacing else ydim
+        coord_units = obj[dim].attrs.get("units")
+        if coord_units is None:
+            raise UnitsError(
+                f"the {dim} coordinate has no units attribute, so the pixel scale is unknown; give"
+                " pixel_scale_kpc= or set its units (e.g. 'kpc')"
+            )
+        try:
+            scale = (spacing[dim] * u.Unit(coord_units)).to_value(u.kpc)
+        except (ValueError, TypeError, u.UnitConversionError):
+            raise UnitsError(
+                f"the {dim} coordinate's units {coord_units!r} are not a length; give pixel_scale_kpc="
+            ) from None
+
     def data(name: str) -> Any:
-        if name not in obj.data_vars:
+        if name not in obj.data_vars or name == variable:
             return None
         return obj[name].transpose(cdim, ydim, xdim).data
+
+    if opts["variance"] is not None or opts["ivar"] is not None:
+        variance, ivar = opts["variance"], opts["ivar"]
+    else:
+        variance, ivar = data("variance"), data("ivar")
+    var_attrs = {"flux": dict(flux.attrs)}
+    for name in ("variance", "ivar", "mask"):
+        if name in obj.data_vars:
+            var_attrs[name] = dict(obj[name].attrs)
     return _build(
         flux.data,
         channel=channel,
         channel_units=channel_units,
         pixel_scale_kpc=scale,
         channel_type=channel_type,
-        variance=kw.pop("variance", None) if "variance" in kw else data("variance"),
-        ivar=kw.pop("ivar", None) if "ivar" in kw else data("ivar"),
+        variance=variance,
+        ivar=ivar,
         mask=data("mask"),
-        attrs={**attrs, **(kw.pop("attrs", None) or {})},
-        **kw,
+        attrs={**obj.attrs, **(opts["attrs"] or {})},
+        chunks=opts["chunks"],
+        block_bytes=opts["block_bytes"],
+        nonfinite=opts["nonfinite"],
+        var_attrs=var_attrs,
+        masked_before=obj.attrs.get("nonfinite_policy") == "mask",
     )
+
+
+# --------------------------------------------------------------------------- FITS sources
 
 
 def _is_tng_header(header) -> bool:
     return all(key in header for key in ("VLIM", "DELV", "FOV_KPC"))
 
 
-def _open_fits(path: str, kw: dict[str, Any]) -> xr.Dataset:
+def _read_fits_header(path: str, hdu: int | str | None) -> tuple[int | str, Any]:
+    """Find the cube HDU and return (index, header copy), checking the file is complete."""
     from astropy.io import fits
 
     try:
-        with fits.open(path, memmap=True) as hdul:
-            hdu_index = kw.pop("hdu", None)
-            if hdu_index is None:
-                hdu_index = next((i for i, h in enumerate(hdul) if getattr(h, "data", None) is not None and h.header.get("NAXIS", 0) == 3), None)
-            if hdu_index is None:
-                raise InputFormatError(f"{path}: no 3-D image HDU found; a cube must have NAXIS = 3")
-            header = hdul[hdu_index].header.copy()
-    except OSError as err:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with fits.open(path, memmap=True, do_not_scale_image_data=True) as hdul:
+                if hdu is None:
+                    found = [
+                        i
+                        for i, h in enumerate(hdul)
+                        if isinstance(h, (fits.PrimaryHDU, fits.ImageHDU)) and h.header.get("NAXIS", 0) == 3
+                    ]
+                    if not found:
+                        shapes = [h.header.get("NAXIS", 0) for h in hdul]
+                        raise InputFormatError(
+                            f"{path}: no 3-D image HDU found (the HDUs have NAXIS = {shapes}); a cube must have"
+                            " NAXIS = 3, or pass hdu= to choose one"
+                        )
+                    hdu = found[0]
+                try:
+                    chosen = hdul[hdu]
+                except (IndexError, KeyError):
+                    raise InputFormatError(f"{path}: there is no HDU {hdu!r}; it has {len(hdul)} HDUs") from None
+                header = chosen.header.copy()
+                compressed = path.lower().endswith(".gz") or isinstance(chosen, fits.CompImageHDU)
+                data_start = chosen.fileinfo()["datLoc"] if not compressed else None
+    except InputFormatError:
+        raise
+    except Exception as err:  # astropy raises OSError, TypeError, ValueError... for corrupt files
         raise InputFormatError(f"cannot read FITS file {path}: {err}; is it a complete FITS file?") from None
-    if header.get("NAXIS", 0) != 3:
-        raise InputFormatError(f"{path}: HDU {hdu_index} is {header.get('NAXIS', 0)}-D; a cube must have NAXIS = 3")
-    lazy = FitsLazyArray(path, hdu_index)
-    attrs = {"source": os.path.basename(path)}
+    naxis = int(header.get("NAXIS", 0))
+    if naxis != 3:
+        raise InputFormatError(f"{path}: HDU {hdu!r} is {naxis}-D; a cube must have NAXIS = 3")
+    if data_start is not None:
+        nbytes = abs(int(header["BITPIX"])) // 8 * math.prod(int(header[f"NAXIS{k}"]) for k in (1, 2, 3))
+        size = os.path.getsize(path)
+        if size < data_start + nbytes:
+            raise InputFormatError(
+                f"{path} is truncated: HDU {hdu!r} needs {data_start + nbytes} bytes but the file has {size};"
+                " the file is incomplete or corrupt, copy or write it again"
+            )
+    return hdu, header
+
+
+def _open_fits(path: str, opts: dict[str, Any], hdu: int | str | None) -> xr.Dataset:
+    for key in ("channel", "channel_units"):
+        if opts[key] is not None:
+            raise ValidationError(
+                f"{key}= cannot be given for a FITS file: the channel axis comes from its header"
+            )
+    hdu, header = _read_fits_header(path, hdu)
+    lazy = FitsLazyArray(path, hdu)
+    attrs: dict[str, Any] = {"source": os.path.basename(path)}
+    var_attrs: dict[str, dict[str, Any]] = {}
+    bunit = str(header.get("BUNIT", "")).strip()
+    if bunit:
+        var_attrs["flux"] = {"units": bunit}
+    common = dict(
+        variance=opts["variance"],
+        ivar=opts["ivar"],
+        block_bytes=opts["block_bytes"],
+        nonfinite=opts["nonfinite"],
+        var_attrs=var_attrs,
+    )
     if _is_tng_header(header):
         ny, nx, nv = lazy.shape
         npix = int(header.get("NPIXEL", nx))
@@ -399,34 +650,36 @@ def _open_fits(path: str, kw: dict[str, Any]) -> xr.Dataset:
         if (ny, nx) != (npix, npix) or nv != nvax:
             raise InputFormatError(
                 f"{path}: TNG LOSVD data must have numpy shape (Ny, Nx, Nv) = ({npix}, {npix}, {nvax}) from"
-                f" NPIXEL/NVAXEL, got {lazy.shape}; the axes are in the wrong order"
+                f" NPIXEL/NVAXEL, got {lazy.shape}; the axes are in the wrong order (write the array as"
+                " (Ny, Nx, Nv), i.e. FITS NAXIS1 = Nv)"
             )
-        vlim, delv, fov = float(header["VLIM"]), float(header["DELV"]), float(header["FOV_KPC"])
+        try:
+            vlim, delv, fov = float(header["VLIM"]), float(header["DELV"]), float(header["FOV_KPC"])
+        except (TypeError, ValueError):
+            raise InputFormatError(f"{path}: VLIM, DELV and FOV_KPC must be numbers") from None
         channel = -vlim + delv / 2 + np.arange(nv) * delv
-        for key in ("SUBID", "SNAPNUM", "AXIS", "PARTTYPE", "FOVSIZE", "FOVUNIT", "FOV_KPC", "VLIM", "DELV"):
+        for key in ("SUBID", "SNAPNUM", "AXIS", "PARTTYPE", "FOVSIZE", "FOVUNIT", "FOV_KPC", "NPIXEL", "VLIM", "DELV", "NVAXEL"):
             if key in header:
                 value = header[key]
-                attrs[f"tng_{key.lower()}"] = value if not isinstance(value, bool) else int(value)
-        if "FOVSIZE" in header and float(header["FOVSIZE"]) > 0:
-            attrs["r_half_kpc"] = fov / float(header["FOVSIZE"])
+                attrs[f"tng_{key.lower()}"] = int(value) if isinstance(value, bool) else value
+        fovsize = header.get("FOVSIZE")
+        if isinstance(fovsize, (int, float)) and not isinstance(fovsize, bool) and fovsize > 0:
+            attrs["r_half_kpc"] = fov / float(fovsize)
         attrs["format"] = "tng-losvd"
-        size_chunks = kw.pop("chunks", None)
-        scale = fov / nx
-        nch = resolve_channel_chunks(size_chunks, nv, ny, nx, lazy.dtype.itemsize, block_bytes=kw.get("block_bytes"))
+        scale = opts["pixel_scale_kpc"] if opts["pixel_scale_kpc"] is not None else fov / nx
+        nch = resolve_channel_chunks(opts["chunks"], nv, ny, nx, np.dtype(lazy.dtype).itemsize, block_bytes=opts["block_bytes"])
         arr = da.from_array(lazy, chunks=(-1, -1, nch), asarray=False, meta=np.array((), lazy.dtype)).transpose(2, 0, 1)
         return _build(
             arr,
             channel=channel,
             channel_units="km s-1",
-            pixel_scale_kpc=kw.pop("pixel_scale_kpc", None) or scale,
-            channel_type="velocity",
-            variance=kw.pop("variance", None),
-            ivar=kw.pop("ivar", None),
-            mask=None,
-            attrs={**attrs, **(kw.pop("attrs", None) or {})},
+            pixel_scale_kpc=scale,
+            channel_type=opts["channel_type"],
+            attrs={**attrs, **(opts["attrs"] or {})},
             chunks=nch,
-            **kw,
+            **common,
         )
+
     # generic cube with a spectral WCS on axis 3
     from astropy.wcs import WCS
 
@@ -436,43 +689,62 @@ def _open_fits(path: str, kw: dict[str, Any]) -> xr.Dataset:
             f"{path}: no CTYPE3 in the header, so the channel axis is unknown; FITS cubes need"
             " CTYPE3/CRVAL3/CDELT3/CRPIX3 (numpy order (channel, y, x))"
         )
+    n_channel = lazy.shape[0]
     try:
-        wcs = WCS(header, naxis=[3])
-        n_channel = lazy.shape[0]
-        world = wcs.all_pix2world(np.arange(n_channel, dtype=float), 0)[0]
-        unit = u.Unit(wcs.wcs.cunit[0]) if str(wcs.wcs.cunit[0]) else None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            wcs = WCS(header, naxis=[3])
+            world = np.asarray(wcs.all_pix2world(np.arange(n_channel, dtype=float), 0)[0], dtype=float)
+            cunit = str(wcs.wcs.cunit[0]).strip()
     except Exception as err:  # astropy raises many types for bad WCS
         raise InputFormatError(f"{path}: cannot interpret the spectral WCS of axis 3 ({err})") from None
-    if unit is None:
-        unit = u.m if ctype.startswith(("WAVE", "AWAV")) else (u.m / u.s if ctype.startswith(("VELO", "VRAD", "VOPT")) else None)
-    if unit is None:
-        raise InputFormatError(f"{path}: CTYPE3={ctype!r} has no CUNIT3; cannot tell the channel units")
+    if not cunit:
+        if ctype.startswith(("WAVE", "AWAV")):
+            cunit = "m"
+        elif ctype.startswith(("VELO", "VRAD", "VOPT")):
+            cunit = "m / s"
+        else:
+            raise UnitsError(
+                f"{path}: CTYPE3={ctype!r} has no CUNIT3, so the channel units are unknown; add CUNIT3 to"
+                " the header"
+            )
     attrs.update({"format": "fits", "ctype3": ctype})
-    scale = kw.pop("pixel_scale_kpc", None)
-    if scale is None:
-        cunit1 = str(header.get("CUNIT1", "")).strip()
-        cdelt1 = header.get("CDELT1", header.get("CD1_1"))
-        if cunit1 and cdelt1 is not None:
-            try:
-                scale = abs(float(cdelt1)) * u.Unit(cunit1).to(u.kpc)
-            except (ValueError, u.UnitConversionError):
-                scale = None
+
+    def cdelt(axis: int) -> float | None:
+        value = header.get(f"CDELT{axis}", header.get(f"CD{axis}_{axis}"))
+        return None if value is None else abs(float(value))
+
+    d1, d2 = cdelt(1), cdelt(2)
+    u1, u2 = str(header.get("CUNIT1", "")).strip(), str(header.get("CUNIT2", "")).strip()
+    if d1 is not None and d2 is not None and u1 == u2 and not np.isclose(d1, d2, rtol=1e-6, atol=0):
+        raise ValidationError(
+            f"{path}: pixels must be square, but CDELT1 = {d1!r} and CDELT2 = {d2!r}; resample the cube"
+            " onto square pixels"
+        )
+    scale = opts["pixel_scale_kpc"]
+    if scale is None and u1 and d1 is not None:
+        try:
+            scale = d1 * u.Unit(u1).to(u.kpc)
+        except (ValueError, TypeError, u.UnitConversionError):
+            scale = None
     if scale is None:
         raise ValidationError(
-            f"{path}: the header gives no physical pixel scale (CDELT1 with CUNIT1 in kpc); pass pixel_scale_kpc="
+            f"{path}: the header gives no physical pixel scale (CDELT1 with CUNIT1 a length such as kpc);"
+            " pass pixel_scale_kpc="
         )
     return _build(
         lazy,
         channel=world,
-        channel_units=unit.to_string(),
+        channel_units=cunit,
         pixel_scale_kpc=scale,
-        channel_type=kw.pop("channel_type", None),
-        variance=kw.pop("variance", None),
-        ivar=kw.pop("ivar", None),
-        mask=None,
-        attrs={**attrs, **(kw.pop("attrs", None) or {})},
-        **kw,
+        channel_type=opts["channel_type"],
+        attrs={**attrs, **(opts["attrs"] or {})},
+        chunks=opts["chunks"],
+        **common,
     )
+
+
+# --------------------------------------------------------------------------- entry point
 
 
 def open_cube(
@@ -498,32 +770,41 @@ def open_cube(
     source : array, xarray object, or path
         A numpy or dask array of shape ``(channel, y, x)`` (with the metadata
         keywords below); an :class:`xarray.Dataset` or ``DataArray`` (its
-        coordinates and attrs supply missing metadata); or a path to a TNG
-        LOSVD FITS file (header keys ``VLIM``, ``DELV``, ``FOV_KPC``; data
-        ``(Ny, Nx, Nv)``), a generic FITS cube (numpy order ``(channel, y,
-        x)``, spectral WCS ``CTYPE3``/``CRVAL3``/``CDELT3``/``CRPIX3``, linear
-        or ``WAVE-LOG``), a netCDF/HDF5 file (read with h5netcdf) or a Zarr
-        store (``*.zarr`` or a directory).
+        coordinates and attrs supply missing metadata: ``channel`` coordinate
+        with a ``units`` attribute, ``pixel_scale_kpc`` attribute or ``x``/``y``
+        coordinates with length units); or a path to a TNG LOSVD FITS file
+        (header keys ``VLIM``, ``DELV``, ``FOV_KPC``; data ``(Ny, Nx, Nv)``), a
+        generic FITS cube (numpy order ``(channel, y, x)``, spectral WCS
+        ``CTYPE3``/``CRVAL3``/``CDELT3``/``CRPIX3``, linear or ``WAVE-LOG``), a
+        netCDF/HDF5 file (``.nc``/``.h5``, read with h5netcdf) or a Zarr store
+        (``*.zarr`` or a directory).
     channel : array_like, optional
-        Channel centres, strictly increasing, in ``channel_units``.
+        Channel centres, strictly increasing, in ``channel_units`` (or an
+        astropy Quantity).  Not allowed for FITS files.
     channel_units : str, optional
         Units of ``channel`` (astropy syntax): velocities are converted to
-        ``km s-1`` and wavelengths to ``Angstrom``.
+        ``km s-1`` and wavelengths to ``Angstrom``.  Not allowed for FITS files.
     pixel_scale_kpc : float, optional
-        Physical size of one (square) pixel, in kpc.
+        Physical size of one (square) pixel, in kpc, > 0.  Overrides what a
+        file or xarray object says.
     channel_type : str, optional
         Name of the channel quantity when it is neither a velocity nor a
         wavelength (e.g. ``"age"``); inferred from the units otherwise.
     variance, ivar : array_like, optional
-        Per-pixel variance or inverse variance, same shape as the cube.
+        Per-pixel variance or inverse variance (>= 0), same shape as the
+        cube; at most one of them.  For an xarray or file source, giving
+        either replaces the source's own ``variance``/``ivar`` variable.
     attrs : mapping, optional
         Extra attributes recorded on the Dataset.
     chunks : int, optional
         Channels per chunk.  Default: as many as fit in ``block_bytes``.
     block_bytes : int, optional
-        Memory budget for one channel block in bytes (default 64 MiB).
+        Memory budget for one channel block in bytes (default 64 MiB); it
+        must hold at least one channel plane.
     nonfinite : {"raise", "mask"}
-        Policy for NaN/inf values (see the module docstring).
+        Policy for NaN/inf values (see the module docstring): ``"raise"``
+        (immediately for numpy data, at compute time for lazy data) or
+        ``"mask"`` (values set to 0 and flagged in a ``mask`` variable).
     variable : str, optional
         Which data variable of a Dataset/file is the cube (default ``flux`` or
         the only 3-D variable).
@@ -538,7 +819,8 @@ def open_cube(
     Raises
     ------
     ValidationError, UnitsError, InputFormatError
-        For anything that is not a valid cube, before any data are read.
+        For anything that is not a valid cube, before any data are read
+        (non-finite or negative-variance values in lazy data: when computed).
 
     Examples
     --------
@@ -550,7 +832,7 @@ def open_cube(
     >>> cube.x.values
     array([-0.3, -0.1,  0.1,  0.3])
     """
-    kw: dict[str, Any] = {
+    opts: dict[str, Any] = {
         "channel": channel,
         "channel_units": channel_units,
         "pixel_scale_kpc": pixel_scale_kpc,
@@ -562,26 +844,18 @@ def open_cube(
         "block_bytes": block_bytes,
         "nonfinite": nonfinite,
     }
+    one_of("nonfinite", nonfinite, _NONFINITE_POLICIES)
     if isinstance(source, (xr.Dataset, xr.DataArray)):
-        kw = {k: v for k, v in kw.items() if v is not None}
-        kw.setdefault("nonfinite", "raise")
-        if variable is not None:
-            kw["variable"] = variable
-        return _from_xarray(source, kw)
+        return _from_xarray(source, opts, variable)
     if isinstance(source, (str, os.PathLike)):
         path = os.fspath(source)
         if not os.path.exists(path):
-            raise InputFormatError(f"cube source {path!r} does not exist")
-        lower = path.lower().rstrip("/")
+            raise InputFormatError(
+                f"cube source {path!r} does not exist; check the path (relative paths start at {os.getcwd()!r})"
+            )
+        lower = path.lower().rstrip("/\\")
         if lower.endswith(_FITS_SUFFIXES):
-            kw = {k: v for k, v in kw.items() if v is not None or k in ("variance", "ivar")}
-            kw.setdefault("nonfinite", "raise")
-            if hdu is not None:
-                kw["hdu"] = hdu
-            for key in ("channel", "channel_units"):
-                if kw.pop(key, None) is not None:
-                    raise ValidationError(f"{key}= cannot be given for a FITS file: the channel axis comes from its header")
-            return _open_fits(path, kw)
+            return _open_fits(path, opts, hdu)
         if lower.endswith(".zarr") or os.path.isdir(path):
             try:
                 ds = xr.open_zarr(path, consolidated=False, chunks={})
@@ -591,22 +865,19 @@ def open_cube(
             try:
                 ds = xr.open_dataset(path, engine="h5netcdf", chunks={})
             except Exception as err:
-                raise InputFormatError(f"cannot open {path!r} as netCDF/HDF5: {err}") from None
+                raise InputFormatError(
+                    f"cannot open {path!r} as netCDF/HDF5 (h5netcdf): {err}; is it a complete netCDF4/HDF5 file?"
+                ) from None
         else:
             raise InputFormatError(
-                f"cannot tell the format of {path!r} from its name; use .fits/.fits.gz, .nc/.h5, or .zarr"
+                f"cannot tell the format of {path!r} from its name; use .fits/.fits.gz (FITS),"
+                " .nc/.h5 (netCDF/HDF5) or .zarr (Zarr), or open it yourself and pass the array"
             )
-        kw = {k: v for k, v in kw.items() if v is not None}
-        kw.setdefault("nonfinite", "raise")
-        if variable is not None:
-            kw["variable"] = variable
-        ds.attrs.setdefault("source", os.path.basename(path.rstrip("/")))
-        return _from_xarray(ds, kw)
-    if isinstance(source, (np.ndarray, da.Array)) or hasattr(source, "__array__"):
-        array = source if isinstance(source, da.Array) else np.asarray(source)
-        if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
-            raise ValidationError(f"cube data must be numeric, got dtype {array.dtype}")
-        return _build(array, mask=None, **kw)
+        out = _from_xarray(ds, opts, variable)
+        out.encoding["source"] = path
+        return out
+    if isinstance(source, da.Array) or isinstance(source, (np.ndarray, list, tuple)) or hasattr(source, "__array__"):
+        return _build(source, mask=None, **opts)
     raise ValidationError(
         f"cannot open a cube from a {type(source).__name__}; give an array, an xarray object, or a file path"
     )
