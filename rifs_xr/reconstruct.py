@@ -312,10 +312,11 @@ def reconstruct(
     else:
         flux = flux.chunk({"fibre": -1})
     chunks = {"fibre": -1, "channel": flux.chunks[1]}
-    inputs = [flux, _valid(rss).chunk(chunks)]
+    # drop non-index coordinates: chunking them would make xarray compare (compute) them when merging
+    inputs = [flux.reset_coords(drop=True), _valid(rss).reset_coords(drop=True).chunk(chunks)]
     core = [["fibre"], ["fibre"]]
     if "ivar" in rss:
-        inputs.append(rss["ivar"].chunk(chunks))
+        inputs.append(rss["ivar"].reset_coords(drop=True).chunk(chunks))
         core.append(["fibre"])
     ny, nx = shape
     kwargs = {"weights": weights, "alpha": alpha, "normalise": normalise, "low": low, "grid": shape, "dtype": dtype}

@@ -1,0 +1,222 @@
+"""The whole chain: observe(), convolve_seeing, the accessor, analytic truths."""
+
+from __future__ import annotations
+
+import dask
+import numpy as np
+import pytest
+import xarray as xr
+from scipy.interpolate import RegularGridInterpolator
+from scipy.optimize import curve_fit
+from scipy.signal import fftconvolve
+
+import rifs_xr
+from rifs_xr import LSF, IFUDesign, Noise, Placement, Seeing, observe, open_cube
+from rifs_xr.errors import RifsError, UnitsError, ValidationError
+
+Z = 0.03
+
+
+def _boom(*args, **kwargs):
+    raise AssertionError("computed while building the graph")
+
+
+def _flat_cube(n_channel=3, n_pixels=200, scale_arcsec=0.25, value=1.0, chunks=None):
+    kpc = scale_arcsec * Placement(redshift=Z).kpc_per_arcsec
+    data = np.full((n_channel, n_pixels, n_pixels), value)
+    return open_cube(data, channel=np.arange(n_channel) * 10.0, channel_units="km s-1", pixel_scale_kpc=kpc, chunks=chunks)
+
+
+def _gaussian2d(xy, amp, x0, y0, sigma, base):
+    x, y = xy
+    return amp * np.exp(-0.5 * ((x - x0) ** 2 + (y - y0) ** 2) / sigma**2) + base
+
+
+def _fit_fwhm(image, x, y):
+    xx, yy = np.meshgrid(x, y)
+    p0 = (1.0, 0.0, 0.0, 1.0, 0.0)
+    popt, _ = curve_fit(_gaussian2d, (xx.ravel(), yy.ravel()), (image / image.max()).ravel(), p0=p0)
+    return 2 * np.sqrt(2 * np.log(2)) * abs(popt[3])
+
+
+def test_point_source_fwhm_matches_independent_expectation():
+    fwhm_seeing = 1.5
+    scale = 0.1  # arcsec per input pixel
+    n = 401  # odd: pixel 200 is centred on the field centre; 40" covers the N127 footprint
+    kpc = scale * Placement(redshift=Z).kpc_per_arcsec
+    data = np.zeros((1, n, n))
+    data[0, n // 2, n // 2] = 1.0
+    cube = open_cube(data, channel=[0.0], channel_units="km s-1", pixel_scale_kpc=kpc)
+    design = IFUDesign.manga("N127")
+    obs = observe(cube, design=design, redshift=Z, seeing=fwhm_seeing, lsf=None)
+    image = obs.cube.flux.values[0]
+    fwhm_obs = _fit_fwhm(image, obs.cube.x.values, obs.cube.y.values)
+
+    # independent expectation: analytic double Gaussian (x) top-hat fibre, sampled at the fibres, then Shepard
+    step = 0.02
+    grid = np.arange(-8, 8 + step / 2, step)
+    gx, gy = np.meshgrid(grid, grid)
+    r2 = gx**2 + gy**2
+    s1 = fwhm_seeing / (1.05 * 2 * np.sqrt(2 * np.log(2)))
+    psf = 9 / 13 * np.exp(-0.5 * r2 / s1**2) / (2 * np.pi * s1**2) + 4 / 13 * np.exp(-0.5 * r2 / (2 * s1) ** 2) / (
+        2 * np.pi * (2 * s1) ** 2
+    )
+    disc = (r2 < (1.984 / 2) ** 2).astype(float)
+    fibre_response = fftconvolve(psf, disc, mode="same") * step**2  # flux in a fibre at offset (x, y) from the source
+    interp = RegularGridInterpolator((grid, grid), fibre_response, bounds_error=False, fill_value=0.0)
+    fibres = design.fibres()
+    fx, fy = fibres.x.values, fibres.y.values
+    fibre_flux = interp(np.column_stack([fy, fx]))
+    xs = obs.cube.x.values
+    sx, sy = np.meshgrid(xs, obs.cube.y.values)
+    d2 = (sx.ravel()[:, None] - fx[None, :]) ** 2 + (sy.ravel()[:, None] - fy[None, :]) ** 2
+    w = np.exp(-0.5 * d2 / 0.7**2) * (d2 <= 1.6**2)
+    alpha = 0.25 / (np.pi * (1.984 / 2) ** 2)
+    den = w.sum(axis=1)
+    expected = np.where(den > 0, (w * alpha) @ fibre_flux / np.where(den > 0, den, 1), 0).reshape(sx.shape)
+    fwhm_expected = _fit_fwhm(expected, xs, obs.cube.y.values)
+    print(f"point source FWHM observed {fwhm_obs:.4f}\" expected {fwhm_expected:.4f}\"")
+    assert abs(fwhm_obs / fwhm_expected - 1) < 0.02
+    assert 1.5 < fwhm_obs < 4.0
+
+
+def test_uniform_sky_stays_uniform_with_seeing():
+    cube = _flat_cube(n_pixels=200, scale_arcsec=0.25, value=2.0)  # 50" field, N61 footprint 22.5"
+    obs = observe(cube, design="N61", redshift=Z, seeing=Seeing(fwhm_arcsec=1.4, model="moffat"), lsf=None)
+    image = obs.cube.flux.values[1]
+    xx, yy = np.meshgrid(obs.cube.x.values, obs.cube.y.values)
+    inner = np.hypot(xx, yy) < 9.0
+    expected = 2.0 * (0.5 / 0.25) ** 2  # brightness per input pixel x input pixels per 0.5" spaxel
+    np.testing.assert_allclose(image[inner], expected, rtol=1e-9)
+
+
+def test_observe_is_lazy_records_provenance_and_is_chunk_invariant():
+    from rifs_xr.synthetic import exponential_disc
+
+    galaxy = exponential_disc(n_pixels=48, galaxy_id="lazy", vlim_kms=200, delv_kms=10)
+    noise = Noise(snr=10.0, reference_flux=1e6)
+    with dask.config.set(scheduler=_boom):
+        obs = galaxy.to_dataset(chunks=7).rifs.observe(design="N19", redshift=Z, seeing=1.5, noise=noise, seed=5)
+    attrs = obs.cube.attrs
+    for key in ("redshift", "cosmology", "seeing_model", "seeing_fwhm_arcsec", "design_name", "lsf_sigma_kms",
+                "reconstruction_method", "seed", "rifs_xr_version", "noise_snr", "overlap"):
+        assert key in attrs, key
+    assert attrs["seed"] == 5 and attrs["design_name"] == "N19" and attrs["lsf_sigma_kms"] == 74.0
+    other = observe(galaxy.to_dataset(chunks=40), design="N19", redshift=Z, seeing=1.5, noise=noise, seed=5)
+    for name in ("flux", "ivar", "mask"):
+        np.testing.assert_array_equal(obs.cube[name].values, other.cube[name].values)
+    np.testing.assert_array_equal(obs.rss.flux.values, other.rss.flux.values)
+    different = observe(galaxy.to_dataset(chunks=40), design="N19", redshift=Z, seeing=1.5, noise=noise, seed=6)
+    assert not np.array_equal(different.rss.flux.values, obs.rss.flux.values)
+
+
+def test_reconstructed_variance_matches_monte_carlo():
+    # every channel is an independent noise realisation of the same flat sky
+    cube = _flat_cube(n_channel=1500, n_pixels=80, scale_arcsec=0.25, value=1.0, chunks=500)
+    noise = Noise(snr=5.0, reference_flux=12.0)
+    obs = observe(cube, design="N19", redshift=Z, seeing=None, lsf=None, noise=noise, seed=3)
+    flux = obs.cube.flux.values
+    ivar = obs.cube.ivar.values
+    inner = (ivar[0] > 0) & (obs.cube.mask.values[0] == 0)
+    var_mc = flux[:, inner].var(axis=0)
+    var_pred = 1.0 / ivar[0, inner]
+    assert np.allclose(ivar[:, inner], ivar[0, inner], rtol=1e-6)
+    ratio = var_mc / var_pred
+    assert abs(ratio.mean() - 1) < 0.03
+    # and the RSS noise is unit-variance once normalised
+    clean = observe(cube, design="N19", redshift=Z, seeing=None, lsf=None).rss.flux.values
+    pulls = (obs.rss.flux.values - clean) * np.sqrt(obs.rss.ivar.values)
+    assert abs(pulls.var() - 1) < 0.02 and abs(pulls.mean()) < 0.01
+
+
+def test_convolve_seeing_is_lazy_and_matches_fused_operator():
+    from rifs_xr.fibres import observe_fibres
+
+    rng = np.random.default_rng(4)
+    kpc = 0.2 * Placement(redshift=Z).kpc_per_arcsec
+    cube = open_cube(rng.uniform(0, 1, (9, 90, 90)), channel=np.arange(9.0), channel_units="km s-1", pixel_scale_kpc=kpc, chunks=4)
+    with dask.config.set(scheduler=_boom):
+        blurred = rifs_xr.convolve_seeing(cube, 1.3, redshift=Z)
+        via_accessor = cube.rifs.convolve_seeing(1.3, redshift=Z)
+    assert blurred.flux.chunks[0] == (4, 4, 1)
+    np.testing.assert_array_equal(blurred.flux.values, via_accessor.flux.values)
+    design = IFUDesign.manga("N19")
+    fused = observe_fibres(cube, design, redshift=Z, seeing=1.3).flux.values
+    blurred.attrs.pop("pixel_scale_arcsec")
+    explicit = observe_fibres(blurred, design, redshift=Z).flux.values
+    np.testing.assert_allclose(fused, explicit, rtol=1e-10)
+
+
+def test_wavelength_dependent_seeing_builds_per_block_operators():
+    wave = np.linspace(4000.0, 9000.0, 12)
+    kpc = 0.25 * Placement(redshift=Z).kpc_per_arcsec
+    data = np.zeros((12, 121, 121))
+    data[:, 60, 60] = 1.0
+    cube = open_cube(data, channel=wave, channel_units="Angstrom", pixel_scale_kpc=kpc, chunks=5)
+    seeing = Seeing(fwhm_arcsec=1.5, wavelength_dependent=True)
+    design = xr.Dataset({"x": ("fibre", [0.0]), "y": ("fibre", [0.0]), "core_diameter": ("fibre", [1.984])})
+    rss = rifs_xr.observe_fibres(cube, design, redshift=Z, seeing=seeing, seeing_tolerance=0.02)
+    central = rss.flux.values[0]  # one fibre centred on the point source
+    # redder channels have better seeing: the fibre gathers more of the point source
+    assert np.all(np.diff(central) >= 0) and central[-1] > 1.1 * central[0]
+    assert rss.flux.chunks[1] != (5, 5, 2)  # split further where the FWHM changes by more than 2%
+    # each channel equals a constant-seeing operator at its block's mean wavelength, within the tolerance
+    red = rifs_xr.observe_fibres(cube.isel(channel=[11]), design, redshift=Z, seeing=Seeing(fwhm_arcsec=seeing.fwhm_at(9000.0)))
+    assert abs(central[-1] / red.flux.values[0, 0] - 1) < 0.02
+
+
+def test_netcdf_round_trip(tmp_path):
+    obs = observe(_flat_cube(n_pixels=100), design="N7", redshift=Z, seeing=1.5)
+    path = obs.to_netcdf(tmp_path / "obs.nc")
+    cube = xr.open_dataset(path, group="cube", engine="h5netcdf")
+    rss = xr.open_dataset(path, group="rss", engine="h5netcdf")
+    np.testing.assert_array_equal(cube.flux.values, obs.cube.flux.values)
+    np.testing.assert_array_equal(rss.flux.values, obs.rss.flux.values)
+    assert cube.attrs["design_name"] == "N7" and cube.attrs["redshift"] == Z
+
+
+def test_accessor_methods_delegate():
+    cube = _flat_cube(n_pixels=100)
+    obs = cube.rifs.observe(design="N7", redshift=Z, seeing=None, lsf=None)
+    direct = observe(cube, design="N7", redshift=Z, seeing=None, lsf=None)
+    np.testing.assert_array_equal(obs.cube.flux.values, direct.cube.flux.values)
+    rss = cube.rifs.observe_fibres(IFUDesign.manga("N7"), redshift=Z)
+    np.testing.assert_array_equal(rss.rifs.reconstruct().flux.values, direct.cube.flux.values)
+    broadened = rss.rifs.apply_lsf(LSF(sigma_kms=30.0))
+    assert broadened.flux.shape == rss.flux.shape
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        ({"seeing": -1.0}, ValidationError, "fwhm"),
+        ({"seeing": 25.0}, ValidationError, "fwhm"),
+        ({"seeing": {"fwhm_arcsec": 1.0, "model": "airy"}}, ValidationError, "model"),
+        ({"redshift": 0.0}, ValidationError, "redshift"),
+        ({"redshift": -0.1}, ValidationError, "redshift"),
+        ({"design": "N200"}, ValidationError, "N127"),
+        ({"lsf": LSF(sigma_angstrom=2.0)}, UnitsError, "sigma_angstrom"),
+        ({"lsf": -5.0}, ValidationError, "sigma"),
+        ({"noise": 3.0}, ValidationError, "noise"),
+        ({"reconstruction": "nearest"}, ValidationError, "method"),
+        ({"grid": (8, 8)}, RifsError, "grid"),
+        ({"seed": "abc"}, ValidationError, "seed"),
+        ({"overlap": "approx"}, ValidationError, "overlap"),
+    ],
+)
+def test_bad_configuration_fails_before_any_work(kwargs, error, match):
+    cube = _flat_cube(n_pixels=100)
+    options = {"design": "N7", "redshift": Z, "seeing": 1.5, **kwargs}
+    with dask.config.set(scheduler=_boom):
+        with pytest.raises(error, match=match):
+            observe(cube, **options)
+
+
+def test_lsf_needs_velocity_or_wavelength_axis():
+    kpc = 0.25 * Placement(redshift=Z).kpc_per_arcsec
+    cube = open_cube(np.ones((4, 100, 100)), channel=[1.0, 2.0, 3.0, 4.0], channel_units="Gyr", channel_type="age", pixel_scale_kpc=kpc)
+    with pytest.raises(RifsError, match="velocity|wavelength"):
+        observe(cube, design="N7", redshift=Z, seeing=1.5, lsf=LSF(sigma_kms=50.0))
+    # without an LSF an age cube observes fine
+    obs = observe(cube, design="N7", redshift=Z, seeing=1.5, lsf="auto")
+    assert obs.cube.attrs["lsf"] == "none"
