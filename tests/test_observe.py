@@ -39,6 +39,7 @@ def _fit_fwhm(image, x, y):
     return 2 * np.sqrt(2 * np.log(2)) * abs(popt[3])
 
 
+@pytest.mark.filterwarnings("ignore::scipy.optimize.OptimizeWarning")
 def test_point_source_fwhm_matches_independent_expectation():
     fwhm_seeing = 1.5
     scale = 0.1  # arcsec per input pixel
