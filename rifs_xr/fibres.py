@@ -240,7 +240,8 @@ def observe_fibres(
         Seed of the design's astrometric jitter.
     seeing_tolerance : float
         For wavelength-dependent seeing: maximum relative FWHM variation
-        inside one channel block (default 1%).
+        inside one channel block (default 1%); 0 builds the operator per
+        channel (exact, slower).
 
     Returns
     -------
@@ -291,7 +292,10 @@ def observe_fibres(
         patches = aperture_patches_on_grid(x, y, r, shape, method=method)
         coverage = np.divide(patches[2].sum(axis=(1, 2)), patches[3], out=np.zeros(n_fibre), where=patches[3] > 0)
         lost = _check_outside(coverage, table, policy)
-        blocks = psf.channel_blocks(cube["channel"].values, tolerance=seeing_tolerance)
+        if seeing_tolerance == 0:  # exact: one operator per channel
+            blocks = [slice(k, k + 1) for k in range(cube.sizes["channel"])]
+        else:
+            blocks = psf.channel_blocks(cube["channel"].values, tolerance=seeing_tolerance)
         chunks = _intersect_chunks(flux.chunks[0] if flux.chunks else (flux.sizes["channel"],), blocks)
         flux = flux.chunk({"channel": chunks})
         wave = cube["channel"].chunk({"channel": chunks})

@@ -64,7 +64,7 @@ def _is_manga(design: Any) -> bool:
 
 def _resolve_lsf(lsf: Any, design: Any, channel_type: str | None) -> LSF | None:
     if isinstance(lsf, str) and lsf == "auto":
-        if _is_manga(design) and channel_type == "velocity":
+        if _is_manga(design) and channel_type in ("velocity", "wavelength"):
             return LSF.manga()
         return None
     if lsf is None or isinstance(lsf, LSF):
@@ -274,8 +274,8 @@ def observe(
         (at 5400 Angstrom).  None: no seeing.
     lsf : LSF, float, "auto" or None
         Line-spread function; a float is sigma in km s-1.  ``"auto"``: the
-        MaNGA LSF (sigma = 74 km s-1) for MaNGA designs on velocity cubes,
-        none otherwise.
+        MaNGA LSF (Gaussian, sigma = 74 km s-1, converted to Angstrom on
+        wavelength axes) for MaNGA designs, none otherwise.
     noise : Noise, optional
         Noise model; None: noiseless (the cube's ivar is then all zero
         unless the input had variance).

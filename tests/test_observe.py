@@ -164,6 +164,10 @@ def test_wavelength_dependent_seeing_builds_per_block_operators():
     # each channel equals a constant-seeing operator at its block's mean wavelength, within the tolerance
     red = rifs_xr.observe_fibres(cube.isel(channel=[11]), design, redshift=Z, seeing=Seeing(fwhm_arcsec=seeing.fwhm_at(9000.0)))
     assert abs(central[-1] / red.flux.values[0, 0] - 1) < 0.02
+    # tolerance 0: one operator per channel, exact
+    exact = rifs_xr.observe_fibres(cube, design, redshift=Z, seeing=seeing, seeing_tolerance=0)
+    assert exact.flux.chunks[1] == (1,) * 12
+    np.testing.assert_allclose(exact.flux.values[0, -1], red.flux.values[0, 0], rtol=1e-12)
 
 
 def test_netcdf_round_trip(tmp_path):
