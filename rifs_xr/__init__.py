@@ -28,6 +28,8 @@ from .reconstruct import Reconstruction, reconstruct, reconstruction_weights  # 
 from .moments import moments  # noqa: E402
 from .observe import Observation, convolve_seeing, observe  # noqa: E402
 from .store import open_observation, write_observation  # noqa: E402
+from .manga_io import read_manga_rss, to_manga_fits, to_manga_rss_fits  # noqa: E402
+from .spectra import Template, read_template, synthesis_operator, synthesize_rss, synthesize_spectra  # noqa: E402
 from . import accessor as _accessor  # noqa: E402,F401  (registers ds.rifs)
 from . import synthetic  # noqa: E402
 
@@ -62,5 +64,13 @@ __all__ = [
     "convolve_seeing",
     "open_observation",
     "write_observation",
+    "read_manga_rss",
+    "to_manga_fits",
+    "to_manga_rss_fits",
+    "Template",
+    "read_template",
+    "synthesis_operator",
+    "synthesize_spectra",
+    "synthesize_rss",
     "synthetic",
 ]

@@ -1,0 +1,498 @@
+"""Tests of the spectral mode (rifs_xr.kernels.spectra, rifs_xr.spectra)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import astropy.units as u
+import dask
+import dask.array as da
+import numpy as np
+import pytest
+import xarray as xr
+from astropy.io import fits
+from scipy.special import ndtr
+
+from rifs_xr.cube import open_cube
+from rifs_xr.errors import InputFormatError, UnitsError, ValidationError
+from rifs_xr.fibres import observe_fibres
+from rifs_xr.kernels.lsf import SPEED_OF_LIGHT_KMS as C_KMS
+from rifs_xr.kernels.lsf import channel_edges
+from rifs_xr.kernels.spectra import (
+    air_to_vacuum,
+    box_shift_flux,
+    gaussian_bin_matrix,
+    manga_log_wavelengths,
+    synthesis_matrix,
+)
+from rifs_xr.lsf import LSF, apply_lsf
+from rifs_xr.noise import Noise
+from rifs_xr.observe import observe
+from rifs_xr.placement import Placement
+from rifs_xr.spectra import (
+    Template,
+    as_template,
+    read_template,
+    synthesis_operator,
+    synthesize_rss,
+    synthesize_spectra,
+)
+from rifs_xr.synthetic import exponential_disc
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+MILES = DATA / "mileshc" / "MILESHC_00.fits"
+needs_miles = pytest.mark.skipif(
+    not MILES.exists(), reason=f"MILES-HC template not found at {MILES} (shared reference data absent)"
+)
+VELSCALE = C_KMS * math.log(10.0) * 1e-4  # MaNGA log pixel, km s-1
+
+
+# ----------------------------------------------------------------- helpers
+def raising_scheduler(*args, **kwargs):
+    raise AssertionError("something was computed while the graph was being built")
+
+
+def flat_template(lo=4000.0, hi=6000.0, step=1.0):
+    w = np.arange(lo, hi + step / 2, step)
+    return Template(wavelength=w, flux=np.ones(w.size), name="flat")
+
+
+def line_template(centre=5000.0, width=0.05):
+    """A narrow emission line (unit flux) on a zero continuum, finely sampled."""
+    w = np.linspace(4000.0, 6000.0, 200001)
+    f = np.exp(-0.5 * ((w - centre) / width) ** 2) / (width * math.sqrt(2 * math.pi))
+    return Template(wavelength=w, flux=f, name="line")
+
+
+def random_template(seed=0, n=3000):
+    rng = np.random.default_rng(seed)
+    w = 3800.0 + 0.9 * np.arange(n)
+    return Template(wavelength=w, flux=1.0 + 0.3 * rng.random(n), name=f"random{seed}")
+
+
+def gaussian_losvd(v_edges, mean, sigma, mass=1.0):
+    return mass * (ndtr((v_edges[1:] - mean) / sigma) - ndtr((v_edges[:-1] - mean) / sigma))
+
+
+def line_moments(S, m, rest, z):
+    """Flux-weighted mean and dispersion (km s-1) of a synthesised line, from bin fluxes at centres."""
+    lam = S["channel"].values
+    flux = (m @ S.values) * np.diff(channel_edges(lam))
+    x = C_KMS * np.log(lam / (rest * (1 + z)))
+    mu = np.sum(flux * x) / flux.sum()
+    return flux, mu, math.sqrt(np.sum(flux * (x - mu) ** 2) / flux.sum())
+
+
+def small_disc(dtype=np.float64, n=8):
+    return exponential_disc(n_pixels=n, pixel_scale_kpc=0.5, vlim_kms=400.0, delv_kms=20.0, dtype=dtype)
+
+
+def log_rebin(lam, spec, velscale):
+    """Flux-density log rebinning of a linearly sampled spectrum: ppxf.ppxf_util.log_rebin's algorithm.
+
+    ppxf 8.1's own ``log_rebin(..., velscale=...)`` calls ``int()`` on a 1-element array, which numpy
+    >= 2.5 rejects; :func:`test_local_log_rebin_matches_ppxf` checks this copy against ppxf's.
+    """
+    dlam = (lam[-1] - lam[0]) / (lam.size - 1)
+    lim = lam[[0, -1]] + np.array([-0.5, 0.5]) * dlam
+    borders = lim[0] + np.arange(lam.size + 1) * dlam
+    ln_lim = np.log(lim)
+    m = int(np.diff(ln_lim)[0] / (velscale / C_KMS))
+    new = np.exp(ln_lim[0] + velscale / C_KMS * np.arange(m + 1))
+    cum = np.concatenate([[0.0], np.cumsum(spec * dlam)])
+    return np.diff(np.interp(new, borders, cum)) / np.diff(new), 0.5 * np.log(new[1:] * new[:-1])
+
+
+def fit_ppxf(template, lam_obs, galaxy, noise, z, lo=4000.0, hi=6000.0):
+    from ppxf.ppxf import ppxf
+
+    rest = lam_obs / (1 + z)
+    sel = (rest > lo) & (rest < hi)
+    tpl, ln_t = log_rebin(template.wavelength, template.flux, VELSCALE)
+    norm = float(np.median(galaxy[sel]))
+    pp = ppxf(
+        tpl / np.median(tpl), galaxy[sel] / norm, noise[sel] / norm, VELSCALE, [0.0, 200.0],
+        moments=2, degree=-1, mdegree=0, lam=rest[sel], lam_temp=np.exp(ln_t), quiet=True,
+    )
+    return pp.sol[0], pp.sol[1]
+
+
+# ----------------------------------------------------------------- kernels
+def test_box_shift_flux_flat_template_is_analytic():
+    t = flat_template()
+    E = np.linspace(4500.0, 5500.0, 101)
+    s = np.log1p(0.02) + np.array([-300.0, -296.0, 0.0, 0.0, 500.0]) / C_KMS  # includes a delta channel
+    F = box_shift_flux(t.edges, t.flux, E, s)
+    ds = np.diff(s)
+    factor = np.where(ds > 0, (np.exp(-s[:-1]) - np.exp(-s[1:])) / np.where(ds > 0, ds, 1.0), np.exp(-s[:-1]))
+    np.testing.assert_allclose(F, factor[:, None] * np.diff(E)[None, :], rtol=1e-9)
+
+
+def test_channel_average_is_the_limit_of_many_shifts():
+    """The exact top-hat average equals the mean of many sub-channel delta shifts (error ~ 1/n**2)."""
+    t = random_template()
+    E = channel_edges(manga_log_wavelengths()[600:900])
+    s = np.log1p(0.03) + np.array([96.0, 100.0]) / C_KMS
+    exact = box_shift_flux(t.edges, t.flux, E, s)[0]
+    errors = []
+    for n in (8, 128):
+        sub = s[0] + (np.arange(n) + 0.5) / n * (s[1] - s[0])
+        shifted = np.mean([box_shift_flux(t.edges, t.flux, E, np.array([x, x]))[0] for x in sub], axis=0)
+        errors.append(np.max(np.abs(shifted / exact - 1)))
+    assert errors[1] < 1e-6
+    assert errors[0] > 50 * errors[1]  # converges as 1/n**2 towards the exact average
+
+
+def test_gaussian_bin_matrix_integrates_exactly():
+    E = np.linspace(-50.0, 50.0, 101)
+    G = gaussian_bin_matrix(np.array([0.3, 10.0, 60.0]), np.array([2.0, 0.0, 1.0]), E)
+    cols = np.asarray(G.sum(axis=0)).ravel()
+    np.testing.assert_allclose(cols, [1.0, 1.0, 0.0], atol=1e-14)
+    assert G[60, 1] == 1.0  # zero sigma: all in the bin holding the centre
+    expected = ndtr((E[1:] - 0.3) / 2.0) - ndtr((E[:-1] - 0.3) / 2.0)
+    np.testing.assert_allclose(G[:, 0].toarray().ravel(), expected, atol=1e-15)
+
+
+def test_lsf_keeps_a_flat_spectrum_flat_on_a_log_grid():
+    t = flat_template(3000.0, 8000.0)
+    w = manga_log_wavelengths()[500:1500]
+    E = channel_edges(w)
+    S = synthesis_matrix(t.edges, t.flux, E, np.array([0.0, 0.0]), lsf_sigma=w * 74.0 / C_KMS)
+    # sigma = a * lambda (constant velocity width): int N(l - l'; a l') dl' = 1 + a**2 + O(a**4), ends included
+    np.testing.assert_allclose(S[0] - 1.0, (74.0 / C_KMS) ** 2, rtol=5e-3)
+
+
+@pytest.mark.parametrize("lsf", [None, 74.0])
+def test_line_flux_centroid_and_width(lsf):
+    """A narrow line through a Gaussian LOSVD: flux conserved, mean and width as predicted."""
+    v_edges = np.arange(-800.0, 801.0, 4.0)
+    v = 0.5 * (v_edges[1:] + v_edges[:-1])
+    m = gaussian_losvd(v_edges, 120.0, 150.0, mass=3.0)
+    z = 0.02
+    wave = 10 ** (np.log10(4950.0) + 1e-4 * np.arange(600))
+    S = synthesis_operator(line_template(), v, redshift=z, wave=wave, lsf=lsf)
+    flux, mu, sd = line_moments(S, m, 5000.0, z)
+    assert flux.sum() == pytest.approx(m.sum(), rel=1e-12)  # stretch and LSF conserve the line flux
+    mean_v = np.sum(m * v) / m.sum()
+    # binned second moment: LOSVD (+ top-hat channels) + output pixel (d**2/12) + line width + LSF
+    width2 = np.sum(m * (v - mean_v) ** 2) / m.sum() + 4.0**2 / 12 + VELSCALE**2 / 12 + (C_KMS * 0.05 / 5000) ** 2
+    expected = math.sqrt(width2 + (0.0 if lsf is None else lsf**2))
+    assert mu == pytest.approx(mean_v, abs=0.1)
+    assert sd == pytest.approx(expected, abs=0.2)
+
+
+def test_air_to_vacuum_known_value_and_range():
+    # 5000 Angstrom in air is 5001.39 Angstrom in vacuum (IAU)
+    assert float(air_to_vacuum(5000.0)) == pytest.approx(5001.394, abs=0.002)
+    with pytest.raises(ValidationError, match="2000"):
+        air_to_vacuum(1500.0)
+
+
+# ----------------------------------------------------------------- templates
+def test_template_input_forms_agree():
+    w = np.linspace(4000.0, 6000.0, 201)
+    f = 1.0 + 0.01 * np.arange(w.size)
+    base = as_template((w, f))
+    da_nm = xr.DataArray(f, dims="wave", coords={"wave": ("wave", w / 10.0, {"units": "nm"})}, name="x")
+    forms = [
+        base,
+        as_template((w * u.AA, f)),
+        as_template(da_nm),
+        as_template(da_nm.to_dataset(name="flux")),
+        as_template(base.to_dataarray()),
+    ]
+    for t in forms:
+        np.testing.assert_allclose(t.wavelength, w, rtol=1e-13)
+        np.testing.assert_array_equal(t.flux, f)
+    assert as_template(da_nm).name == "x"
+
+
+@pytest.mark.parametrize(
+    "build, error, match",
+    [
+        (lambda: as_template((np.array([3.0, 2.0, 1.0]), np.ones(3))), ValidationError, "decreasing"),
+        (lambda: as_template((np.array([1.0, 2.0, 3.0]), np.array([1.0, np.nan, 1.0]))), ValidationError, "NaN"),
+        (lambda: as_template((np.arange(3.0) + 1, np.ones(4))), ValidationError, "one flux per pixel"),
+        (lambda: as_template(xr.DataArray([1.0, 1.0], dims="w", coords={"w": [1.0, 2.0]})), UnitsError, "units"),
+        (
+            lambda: as_template(xr.DataArray([1.0, 1.0], dims="w", coords={"w": ("w", [1.0, 2.0], {"units": "s"})})),
+            UnitsError,
+            "not a wavelength",
+        ),
+        (lambda: as_template("MILESHC_00.fits"), ValidationError, "read_template"),
+    ],
+)
+def test_template_errors(build, error, match):
+    with pytest.raises(error, match=match):
+        build()
+
+
+@needs_miles
+def test_read_miles_template():
+    t = read_template(MILES)
+    assert t.name == "MILESHC_00" and t.wavelength.size == 4300
+    assert t.wavelength[0] == pytest.approx(3540.5) and np.allclose(np.diff(t.wavelength), 0.9)
+    assert np.all(np.isfinite(t.flux)) and np.all(t.flux > 0)
+    vac = read_template(MILES, to_vacuum=True)
+    assert vac.medium == "vacuum" and 1.0 < vac.wavelength[0] - t.wavelength[0] < 1.1
+
+
+def _write(path, flux, header=None, wave=None):
+    hdus = [fits.PrimaryHDU(flux)]
+    if header:
+        hdus[0].header.update(header)
+    if wave is not None:
+        hdus.append(fits.ImageHDU(wave, name="WAVE"))
+    fits.HDUList(hdus).writeto(path)
+    return path
+
+
+def test_read_template_wavelength_conventions(tmp_path):
+    n = 50
+    k = np.arange(n)
+    log10 = 3.6 + 1e-4 * k
+    cases = {
+        "lin.fits": ({"CRVAL1": 400.0, "CDELT1": 0.1, "CRPIX1": 1, "CTYPE1": "AWAV", "CUNIT1": "nm"}, 4000.0 + k),
+        "dcflag.fits": ({"CRVAL1": 3.6, "CDELT1": 1e-4, "DC-FLAG": 1}, 10**log10),
+        "ln.fits": ({"CRVAL1": math.log(4000.0), "CDELT1": 2e-4, "CTYPE1": "LN"}, 4000.0 * np.exp(2e-4 * k)),
+        "wavelog.fits": (
+            {"CRVAL1": 4000.0, "CDELT1": 0.8, "CRPIX1": 1, "CTYPE1": "WAVE-LOG"},
+            4000.0 * np.exp(0.8 * k / 4000.0),
+        ),
+    }
+    for name, (header, expected) in cases.items():
+        t = read_template(_write(tmp_path / name, np.ones(n), header))
+        np.testing.assert_allclose(t.wavelength, expected, rtol=1e-12)
+    assert read_template(tmp_path / "lin.fits").medium == "air"
+    ext = read_template(_write(tmp_path / "ext.fits", np.ones(n), wave=4000.0 + 2.0 * k))
+    np.testing.assert_allclose(ext.wavelength, 4000.0 + 2.0 * k)
+    with pytest.raises(InputFormatError, match="ln or log10"):
+        read_template(_write(tmp_path / "amb.fits", np.ones(n), {"CRVAL1": 3.6, "CDELT1": 1e-4}))
+    with pytest.raises(InputFormatError, match="does not exist"):
+        read_template(tmp_path / "missing.fits")
+    with pytest.raises(InputFormatError, match="1-D"):
+        read_template(_write(tmp_path / "img.fits", np.ones((3, 4))))
+
+
+# ----------------------------------------------------------------- the operator
+def test_default_grid_is_the_manga_grid_clipped_to_the_template():
+    t = flat_template(4000.0, 6000.0)
+    v = np.arange(-398.0, 400.0, 4.0)
+    S = synthesis_operator(t, v, redshift=0.05, lsf=74.0)
+    full = manga_log_wavelengths()
+    k0 = int(np.searchsorted(full, S["channel"].values[0]))
+    np.testing.assert_array_equal(S["channel"].values, full[k0 : k0 + S.sizes["channel"]])
+    lo, hi = t.wavelength_range
+    z_lo, z_hi = 1.05 * math.exp(-400.0 / C_KMS), 1.05 * math.exp(400.0 / C_KMS)
+    assert S["channel"][0] > lo * z_hi and S["channel"][-1] < hi * z_lo  # every channel fully covered
+    # and the clipping is tight: the neighbours just outside are within the LSF margin (8 sigma + a channel)
+    below, above = full[k0 - 1], full[k0 + S.sizes["channel"]]
+    margin = 8 * 74.0 / C_KMS + 1.5 * math.log(10) * 1e-4
+    assert below * (1 - margin) < lo * z_hi and above * (1 + margin) > hi * z_lo
+    assert S.attrs["spectra_wave_grid"] == "manga_log10" and S.attrs["spectra_lsf_sigma_kms"] == 74.0
+
+
+def test_grid_not_covered_says_what_is_usable():
+    with pytest.raises(ValidationError, match="usable with this template: 4.*pass a narrower wave"):
+        synthesis_operator(flat_template(), [0.0, 10.0], redshift=0.0, wave=np.linspace(4500.0, 6500.0, 100))
+    with pytest.raises(ValidationError, match="no more than one channel of the MaNGA grid"):
+        synthesis_operator(flat_template(2000.0, 3000.0), [0.0, 10.0], redshift=0.0)
+
+
+def test_lsf_and_argument_errors():
+    t = flat_template()
+    wave = np.linspace(4500.0, 5500.0, 50)
+    with pytest.raises(UnitsError, match="convert_velocity=True"):
+        synthesis_operator(t, [0.0, 10.0], redshift=0.0, wave=wave, lsf=LSF(sigma_kms=74.0))
+    a = synthesis_operator(t, [0.0, 10.0], redshift=0.0, wave=wave, lsf=74.0)
+    b = synthesis_operator(t, [0.0, 10.0], redshift=0.0, wave=wave, lsf=LSF.manga())
+    np.testing.assert_array_equal(a.values, b.values)
+    with pytest.raises(ValidationError, match="redshift"):
+        synthesis_operator(t, [0.0, 10.0], redshift=-1.5, wave=wave)
+    with pytest.raises(ValidationError, match="strictly increasing"):
+        synthesis_operator(t, [10.0, 0.0], redshift=0.0, wave=wave)
+    with pytest.raises(ValidationError, match="strictly increasing"):
+        synthesis_operator(t, [0.0, 10.0], redshift=0.0, wave=wave[::-1])
+
+
+# ----------------------------------------------------------------- cubes
+def test_synthesize_spectra_is_lazy_and_follows_the_cube_contract():
+    galaxy = small_disc(dtype=np.float32)
+    cube = galaxy.to_dataset(chunks=7)
+    with dask.config.set(scheduler=raising_scheduler):
+        spec = synthesize_spectra(cube, flat_template(3000.0, 8000.0), redshift=0.03, lsf=74.0, chunks=500)
+    assert isinstance(spec.flux.data, da.Array) and spec.flux.dtype == np.float32
+    assert spec.flux.dims == ("channel", "y", "x")
+    assert spec.flux.data.chunks[1:] == ((8,), (8,)) and spec.flux.data.chunks[0][0] == 500
+    assert spec.attrs["channel_type"] == "wavelength" and spec["channel"].attrs["units"] == "Angstrom"
+    assert spec.attrs["pixel_scale_kpc"] == 0.5 and spec.attrs["spectra_redshift"] == 0.03
+    np.testing.assert_array_equal(spec["x"].values, cube["x"].values)
+    reopened = open_cube(spec)  # the open_cube layout
+    assert reopened.attrs["channel_type"] == "wavelength" and reopened.sizes == spec.sizes
+
+
+def test_chunked_equals_unchunked_and_matches_the_operator():
+    galaxy = small_disc()
+    template = random_template(1)
+    kwargs = {"redshift": 0.02, "wave": manga_log_wavelengths()[700:1500]}
+    S = synthesis_operator(template, galaxy.velocity_kms, **kwargs).values
+    direct = np.einsum("kyx,kj->jyx", galaxy.losvd, S)
+    numpy_backed = xr.Dataset(
+        {"flux": (("channel", "y", "x"), galaxy.losvd)},
+        coords={"channel": ("channel", galaxy.velocity_kms, {"units": "km s-1"}), "y": galaxy.y_kpc, "x": galaxy.x_kpc},
+        attrs={"channel_type": "velocity", "channel_units": "km s-1", "pixel_scale_kpc": 0.5},
+    )
+    variants = [
+        synthesize_spectra(numpy_backed, template, **kwargs),
+        synthesize_spectra(galaxy.to_dataset(chunks=3), template, block_rows=1, chunks=97, **kwargs),
+        synthesize_spectra(galaxy.to_dataset(chunks=11), template, block_rows=3, chunks="spatial", **kwargs),
+    ]
+    assert variants[2].flux.data.chunks[1] == (3, 3, 2) and len(variants[2].flux.data.chunks[0]) == 1
+    for out in variants:
+        assert isinstance(out.flux.data, da.Array)
+        np.testing.assert_allclose(out.flux.values, direct, rtol=1e-13, atol=0)
+
+
+def test_mask_and_variance_propagate():
+    v = np.arange(-390.0, 400.0, 20.0)
+    m = np.stack([gaussian_losvd(channel_edges(v), 0.0, 100.0)] * 4).T.reshape(v.size, 2, 2)
+    m[10, 0, 1] = np.nan  # becomes a masked pixel-channel
+    var = np.full(m.shape, 0.01)
+    cube = open_cube(m, channel=v, channel_units="km/s", pixel_scale_kpc=1.0, variance=var, nonfinite="mask")
+    wave = np.linspace(4500.0, 5500.0, 200)
+    spec = synthesize_spectra(cube, flat_template(), redshift=0.0, wave=wave).compute()
+    assert spec["mask"].dtype == bool
+    assert spec["mask"][:, 0, 1].all() and not spec["mask"][:, [0, 1], [0, 0]].any()
+    S = synthesis_operator(flat_template(), v, redshift=0.0, wave=wave).values
+    np.testing.assert_allclose(spec["variance"][:, 1, 1], 0.01 * (S**2).sum(axis=0), rtol=1e-12)
+
+
+def test_rss_ivar_propagates_and_invalid_channels_invalidate():
+    v = np.arange(-390.0, 400.0, 20.0)
+    m = np.stack([gaussian_losvd(channel_edges(v), 0.0, 100.0)] * 2)
+    ivar = np.full(m.shape, 4.0)
+    ivar[0, 5] = 0.0
+    rss = xr.Dataset(
+        {"flux": (("fibre", "channel"), m), "ivar": (("fibre", "channel"), ivar)},
+        coords={"fibre": [0, 1], "channel": ("channel", v, {"units": "km s-1"}), "x": ("fibre", [0.0, 1.0])},
+        attrs={"channel_type": "velocity", "channel_units": "km s-1"},
+    )
+    wave = np.linspace(4500.0, 5500.0, 200)
+    out = synthesize_rss(rss, flat_template(), redshift=0.0, wave=wave, chunks=64)
+    assert out.flux.data.chunks == ((2,), (64, 64, 64, 8))  # fibres whole, as reconstruct wants
+    S = synthesis_operator(flat_template(), v, redshift=0.0, wave=wave).values
+    np.testing.assert_allclose(out["ivar"][1].values, 1.0 / (0.25 * (S**2).sum(axis=0)), rtol=1e-12)
+    assert np.all(out["ivar"][0].values == 0.0)
+    np.testing.assert_array_equal(out["x"].values, [0.0, 1.0])
+
+
+def test_non_velocity_cube_is_rejected():
+    cube = open_cube(
+        np.ones((3, 2, 2)), channel=[4000.0, 4001.0, 4002.0], channel_units="Angstrom", pixel_scale_kpc=1.0
+    )
+    with pytest.raises(ValidationError, match="LOSVD"):
+        synthesize_spectra(cube, flat_template(), redshift=0.0)
+    with pytest.raises(ValidationError, match="Dataset"):
+        synthesize_spectra(np.ones((3, 2, 2)), flat_template(), redshift=0.0)
+
+
+# ----------------------------------------------------------------- the RSS route
+def test_observe_then_synthesize_equals_synthesize_then_observe():
+    galaxy = exponential_disc(n_pixels=24, pixel_scale_kpc=0.5, vlim_kms=400.0, delv_kms=20.0)
+    cube = galaxy.to_dataset(chunks=10)
+    template = random_template(2)
+    kw = {"redshift": 0.03, "wave": manga_log_wavelengths()[700:1300]}
+    fibres = {"design": _n7(), "redshift": 0.03, "seeing": 1.5}
+    spectral_rss = observe_fibres(synthesize_spectra(cube, template, **kw), **fibres)
+    with dask.config.set(scheduler=raising_scheduler):
+        rss = synthesize_rss(observe_fibres(cube, **fibres), template, **kw)
+    assert isinstance(rss.flux.data, da.Array) and rss.attrs["channel_type"] == "wavelength"
+    assert rss.flux.dims == ("fibre", "channel")
+    np.testing.assert_array_equal(rss["x"].values, spectral_rss["x"].values)
+    a, b = rss.flux.values, spectral_rss.flux.values
+    np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max())
+
+
+def _n7():
+    from rifs_xr.designs import IFUDesign
+
+    return IFUDesign.manga("N7")
+
+
+def test_velocity_lsf_on_the_losvd_rss_is_the_same_lsf_on_spectra():
+    galaxy = exponential_disc(n_pixels=16, pixel_scale_kpc=0.5, vlim_kms=800.0, delv_kms=4.0, dispersion_kms=60.0)
+    template = random_template(3)
+    kw = {"redshift": 0.03, "wave": manga_log_wavelengths()[700:1300]}
+    rss = observe_fibres(galaxy.to_dataset(), design=_n7(), redshift=0.03, seeing=None)
+    broadened = synthesize_rss(apply_lsf(rss, 74.0), template, **kw)
+    reference = synthesize_rss(rss, template, lsf=74.0, **kw)
+    np.testing.assert_allclose(
+        broadened["lsf_sigma"].values, broadened["channel"].values * 74.0 / C_KMS, rtol=1e-12
+    )
+    # same physics; differences: the velocity kernel's 4 km s-1 binning and LSF tails beyond +-VLIM
+    np.testing.assert_allclose(broadened.flux.values, reference.flux.values, rtol=2e-4)
+
+
+# ----------------------------------------------------------------- pPXF
+@pytest.fixture(scope="module")
+def miles():
+    if not MILES.exists():
+        pytest.skip(f"MILES-HC template not found at {MILES} (shared reference data absent)")
+    pytest.importorskip("ppxf", reason="pPXF (the reference fitter) is not installed")
+    return read_template(MILES)
+
+
+def test_local_log_rebin_matches_ppxf(miles):
+    import ppxf.ppxf_util as util
+
+    ref, ln_lam, velscale = util.log_rebin(miles.wavelength, miles.flux)  # velscale=None works on numpy 2.5
+    mine, ln_mine = log_rebin(miles.wavelength, miles.flux, float(np.ravel(velscale)[0]))
+    n = min(ref.size, mine.size)
+    assert abs(ref.size - mine.size) <= 1
+    np.testing.assert_allclose(mine[:n], ref[:n], rtol=1e-10)
+    np.testing.assert_allclose(ln_mine[:n], ln_lam[:n], rtol=1e-14)
+
+
+def test_ppxf_recovers_a_single_spaxel(miles):
+    """v = 120, sigma = 150 km/s in 4 km/s channels, MaNGA LSF in the synthesis, S/N 100: pPXF within 5 km/s."""
+    v_edges = np.arange(-1000.0, 1001.0, 4.0)
+    m = gaussian_losvd(v_edges, 120.0, 150.0, mass=1e8)
+    v = 0.5 * (v_edges[1:] + v_edges[:-1])
+    cube = open_cube(m[:, None, None], channel=v, channel_units="km s-1", pixel_scale_kpc=0.2)
+    z = 0.03
+    spec = synthesize_spectra(cube, miles, redshift=z, lsf=LSF.manga())
+    galaxy = spec.flux[:, 0, 0].values
+    noise = np.full(galaxy.size, np.median(galaxy) / 100.0)
+    galaxy = galaxy + np.random.default_rng(42).normal(0.0, noise)
+    vel, sig = fit_ppxf(miles, spec["channel"].values, galaxy, noise, z)
+    print(f"single spaxel: v = {vel:.2f}, sigma = {sig:.2f} (expected 120, {math.hypot(150.0, 74.0):.2f})")
+    assert abs(vel - 120.0) < 5.0
+    assert abs(sig - math.hypot(150.0, 74.0)) < 5.0  # the galaxy has the LSF, the template does not
+
+
+def test_ppxf_on_an_observed_synthetic_cube(miles):
+    """A uniform-LOSVD galaxy observed with N19, seeing, the MaNGA LSF and S/N ~ 100 noise."""
+    v_edges = np.arange(-1000.0, 1001.0, 4.0)
+    v = 0.5 * (v_edges[1:] + v_edges[:-1])
+    n, pix = 24, 0.5
+    mass = gaussian_losvd(v_edges, 120.0, 150.0, mass=1e7)
+    cube = open_cube(np.broadcast_to(mass[:, None, None], (v.size, n, n)).copy(), channel=v,
+                     channel_units="km s-1", pixel_scale_kpc=pix)
+    z = 0.03
+    spec = synthesize_spectra(cube, miles, redshift=z)
+    # S/N 100 per fibre at the median surface brightness of one pixel's spectrum
+    pixel_sb = float(np.median(mass @ synthesis_operator(miles, v, redshift=z).values))
+    sb = pixel_sb / Placement(redshift=z).arcsec_per_pixel(pix) ** 2
+    obs = observe(spec, design="N19", redshift=z, seeing=1.5, lsf=LSF.manga(),
+                  noise=Noise(snr=100.0, reference_surface_brightness=sb), seed=7)
+    ny, nx = obs.cube.sizes["y"], obs.cube.sizes["x"]
+    centre = obs.cube.isel(y=ny // 2, x=nx // 2).compute()
+    galaxy, ivar = centre.flux.values, centre.ivar.values
+    assert np.all(ivar > 0) and np.median(galaxy * np.sqrt(ivar)) > 80
+    vel, sig = fit_ppxf(miles, centre["channel"].values, galaxy, 1.0 / np.sqrt(ivar), z)
+    # apply_lsf broadens the binned spectrum: the 69 km/s MaNGA pixel adds d**2 / 12 to the LSF
+    expected = math.sqrt(150.0**2 + 74.0**2 + VELSCALE**2 / 12)
+    print(f"observed cube: v = {vel:.2f}, sigma = {sig:.2f} (expected 120, {expected:.2f})")
+    assert abs(vel - 120.0) < 5.0
+    assert abs(sig - expected) < 5.0
