@@ -24,7 +24,8 @@ from .seeing import Seeing  # noqa: E402
 from .lsf import LSF, apply_lsf  # noqa: E402
 from .noise import Noise, add_noise  # noqa: E402
 from .fibres import FibreOperator, fibre_operator, observe_fibres  # noqa: E402
-from .reconstruct import Reconstruction, reconstruct, reconstruction_weights  # noqa: E402
+from .reconstruct import Reconstruction, reconstruct, reconstruction_weights, transfer_matrix  # noqa: E402
+from .covariance import MANGA_CORRELATION_BANDS, correlation_from_table, correlation_matrices, covariance  # noqa: E402
 from .moments import moments  # noqa: E402
 from .observe import Observation, convolve_seeing, observe  # noqa: E402
 from .store import open_observation, write_observation  # noqa: E402
@@ -58,6 +59,11 @@ __all__ = [
     "Reconstruction",
     "reconstruct",
     "reconstruction_weights",
+    "transfer_matrix",
+    "covariance",
+    "correlation_matrices",
+    "correlation_from_table",
+    "MANGA_CORRELATION_BANDS",
     "moments",
     "Observation",
     "observe",

@@ -436,9 +436,6 @@ def test_read_reconstruct_write_keeps_drp_orientation(tmp_path):
     assert values[north].mean() > 1.5 * values[~north].mean()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "reconstruct(drp_compatible=True) grids on x = -XPOS, but the DRP/DAP grid columns on +XPOS (mangadap stores"
-    " xpos = -XPOS and grids on -xpos): the image comes out mirrored in x. Remove this marker when fixed."))
 def test_drp_compatible_matches_mangadap_rectification(drp_rss, dap):
     _, MaNGARSS = dap
     path = drp_rss[0] / "manga-8485-1901-LOGRSS.fits.gz"

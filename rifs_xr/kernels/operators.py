@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import scipy.signal
 import scipy.sparse as sp
@@ -120,7 +122,52 @@ def apply_rows(matrix: sp.csr_matrix, block: np.ndarray) -> np.ndarray:
            [4.]])
     """
     flat = block.reshape(block.shape[0], -1)
+    if sp.issparse(matrix) and matrix.format == "csr" and matrix.shape[1] == flat.shape[1] and matrix.nnz:
+        # Only the pixels some row touches matter: gather those columns, so that the
+        # (pixel, channel) transpose and the float64 copy cover them alone (a fibre bundle
+        # often covers a small part of a large cube), and multiply in CSC form, which
+        # streams the pixels once with the small output in cache.  For canonical CSR
+        # (sorted indices) every output is the same sum in the same order as matrix @ x.
+        cols, compact = _compact_columns(matrix)
+        if cols.size == flat.shape[1]:
+            dense = np.ascontiguousarray(flat.T, dtype=np.float64)
+        else:
+            dense = np.empty((cols.size, flat.shape[0]), dtype=np.float64)
+            dense.T[...] = flat[:, cols]
+        return np.asarray((compact @ dense).T)
     return np.asarray((matrix @ flat.T.astype(np.float64, copy=False)).T)
+
+
+_COMPACT_CACHE: dict[int, tuple] = {}
+_COMPACT_CACHE_SIZE = 8
+
+
+def _compact_columns(matrix: sp.csr_matrix) -> tuple[np.ndarray, sp.csc_matrix]:
+    """Touched columns of a CSR operator and the operator restricted to them (CSC), cached.
+
+    The cache holds a weak reference to the operator and checks that its
+    arrays and the sum of its values are unchanged, so an operator edited in
+    place is compacted again.
+    """
+    key = id(matrix)
+    stamp = (matrix.shape, matrix.nnz, id(matrix.indices), id(matrix.indptr), id(matrix.data), float(matrix.data.sum()))
+    entry = _COMPACT_CACHE.get(key)
+    if entry is not None and entry[0]() is matrix and entry[1] == stamp:
+        return entry[2], entry[3]
+    used = np.bincount(matrix.indices, minlength=matrix.shape[1]) > 0
+    cols = np.flatnonzero(used)
+    remap = (np.cumsum(used) - 1).astype(matrix.indices.dtype, copy=False)
+    compact = sp.csr_matrix(
+        (matrix.data, remap[matrix.indices], matrix.indptr), shape=(matrix.shape[0], cols.size)
+    ).tocsc()
+    try:
+        ref = weakref.ref(matrix, lambda _ref, k=key: _COMPACT_CACHE.pop(k, None))
+    except TypeError:  # not weak-referenceable: no caching
+        return cols, compact
+    while len(_COMPACT_CACHE) >= _COMPACT_CACHE_SIZE:
+        _COMPACT_CACHE.pop(next(iter(_COMPACT_CACHE)), None)
+    _COMPACT_CACHE[key] = (ref, stamp, cols, compact)
+    return cols, compact
 
 
 def apply_rows_variance(matrix: sp.csr_matrix, variance_block: np.ndarray) -> np.ndarray:

@@ -11,6 +11,22 @@ channels at once (DESIGN §2)::
 
 With ``normalise=False`` (the paper's intensity-conserving drizzle) the
 denominator is dropped: ``I = (alpha * w) @ (m * F)``.
+
+When fibre positions vary with channel (differential refraction, real
+astrometry), :func:`shepard_patch_weights` / :func:`drizzle_patch_weights`
+build the weights of *all* fibre-channels of a block at once as patches
+(``index``, ``weight``) of fixed size around each fibre, and
+:func:`combine_varying` assembles them into one sparse matrix that is
+block-diagonal over channels (one column per fibre-channel, one row per
+spaxel-channel), so that numerator, coverage and variance of every channel
+of the block come out of two sparse products.
+
+The MaNGA pipeline's geometry (:func:`drp_grid`) differs from the package's
+default (:func:`grid_centres`): its spaxel ``j`` samples the sky at
+``x = (j - nx/2) * spaxel`` (the "corner" of the first spaxel sits at
+``-nx/2 * spaxel``), whereas the default spaxel centre is at
+``(j + 1/2 - nx/2) * spaxel``.  Both are handled by expressing fibre
+positions in *sample units* ``u`` such that spaxel ``j`` samples ``u = j``.
 """
 
 from __future__ import annotations
@@ -20,7 +36,19 @@ import scipy.sparse as sp
 
 from .overlap import circle_pixel_patches, patches_to_csr
 
-__all__ = ["MASK_BITS", "grid_centres", "shepard_weights", "drizzle_weights", "combine"]
+__all__ = [
+    "MASK_BITS",
+    "grid_centres",
+    "drp_grid",
+    "drp_sample_coordinates",
+    "shepard_weights",
+    "shepard_patch_weights",
+    "drizzle_weights",
+    "drizzle_patch_weights",
+    "patches_to_matrix",
+    "combine",
+    "combine_varying",
+]
 
 #: Mask bits of reconstructed cubes (bit numbers as MaNGA's MANGA_DRP3PIXMASK).
 MASK_BITS: dict[str, int] = {"NOCOV": 0, "LOWCOV": 1, "DONOTUSE": 10}
@@ -35,6 +63,84 @@ def grid_centres(n: int, spaxel_arcsec: float) -> np.ndarray:
     array([-0.75, -0.25,  0.25,  0.75])
     """
     return (np.arange(n) + 0.5 - n / 2) * spaxel_arcsec
+
+
+def drp_grid(x_arcsec: np.ndarray, y_arcsec: np.ndarray, spaxel_arcsec: float = 0.5, width_buffer: int = 10) -> tuple[int, int]:
+    """The MaNGA pipeline's cube size: ``n = floor(D / spaxel) + width_buffer``, made even.
+
+    ``D`` is the floor of the larger of the x and y extents of *all* fibre
+    positions (all channels), in arcsec.  The arithmetic follows
+    ``mangadap.spectra.RowStackedSpectra._cube_dimensions`` exactly
+    (including its dtype: float32 positions give float32 extents).
+
+    Parameters
+    ----------
+    x_arcsec, y_arcsec : ndarray, any shape
+        Fibre positions, arcsec, along the cube's columns and rows (the DRP
+        file's XPOS and YPOS; mangadap's internal ``-xpos``, ``ypos``).
+    spaxel_arcsec : float
+        Spaxel size, arcsec (0.5).
+    width_buffer : int
+        Spaxels added to the extent (the pipeline's 10).
+
+    Returns
+    -------
+    (ny, nx) : tuple of int
+        Always square.
+
+    Examples
+    --------
+    >>> drp_grid(np.array([-16.2, 16.1]), np.array([-1.0, 1.0]))
+    (74, 74)
+    """
+    x = np.asarray(x_arcsec)
+    y = np.asarray(y_arcsec)
+    dx = np.floor(np.amax(x) - np.amin(x))
+    dy = np.floor(np.amax(y) - np.amin(y))
+    d = dx if dx > dy else dy
+    n = int(np.floor(d / spaxel_arcsec) + width_buffer)
+    if n % 2 != 0:
+        n += 1
+    return (n, n)
+
+
+def drp_sample_coordinates(
+    x_arcsec: np.ndarray, y_arcsec: np.ndarray, shape: tuple[int, int], spaxel_arcsec: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fibre positions in the pipeline's sample units: spaxel ``(i, j)`` samples ``(u, v) = (j, i)``.
+
+    ``u = (x - x_s) / spaxel`` with ``x_s = -nx * spaxel / 2`` (and the same
+    for ``v``), evaluated with the same operations and in the same dtype as
+    ``mangadap``'s ``rectification_transfer_matrix`` (float32 positions stay
+    float32 until the subtraction of the spaxel index), so that radii and the
+    ``r < r_lim`` cut-off are bit-identical to the pipeline's.
+
+    Parameters
+    ----------
+    x_arcsec, y_arcsec : ndarray
+        Positions along the cube's columns and rows, arcsec (the DRP file's
+        XPOS and YPOS).
+    shape : (ny, nx)
+    spaxel_arcsec : float
+
+    Returns
+    -------
+    u, v : ndarray of float64, same shape as the inputs
+
+    Examples
+    --------
+    >>> u, v = drp_sample_coordinates(np.array([0.0]), np.array([0.25]), (74, 74))
+    >>> float(u[0]), float(v[0])
+    (37.0, 37.5)
+    """
+    ny, nx = shape
+    xs = -nx * spaxel_arcsec / 2.0
+    ys = -ny * spaxel_arcsec / 2.0
+    x = np.asarray(x_arcsec)
+    y = np.asarray(y_arcsec)
+    u = (x - xs) / spaxel_arcsec
+    v = (y - ys) / spaxel_arcsec
+    return np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
 
 
 def shepard_weights(
@@ -94,6 +200,177 @@ def shepard_weights(
     return sp.csr_matrix((w[inside], (spaxel, fibre)), shape=(ny * nx, n))
 
 
+def _shepard_offsets(rlim_pixels: float) -> np.ndarray:
+    # spaxels j = rint(u) + a with |u - j| <= rlim need |a| <= rlim + 1/2
+    amax = int(np.floor(rlim_pixels + 0.5))
+    return np.arange(-amax, amax + 1, dtype=np.float64)
+
+
+def _axis_offsets(pos: np.ndarray, offsets: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Squared distances to the candidate sample indices along one axis (inf off the grid)."""
+    idx = np.rint(pos)[..., None] + offsets
+    d = pos[..., None] - idx
+    d2 = d * d
+    off = (idx < 0) | (idx > n - 1)
+    if off.any():
+        d2[off] = np.inf
+        np.clip(idx, 0, n - 1, out=idx)
+    return d2, idx.astype(np.int32)
+
+
+def shepard_patch_weights(
+    u: np.ndarray,
+    v: np.ndarray,
+    shape: tuple[int, int],
+    *,
+    sigma_pixels: float,
+    rlim_pixels: float,
+    strict: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Modified-Shepard weights of many fibre(-channel) positions at once, as patches.
+
+    For every position, the weights ``w = exp(-r**2 / 2 sigma**2)`` (0 beyond
+    ``rlim``) on the ``m x m`` spaxels around it, ``m = 2 floor(rlim + 1/2) + 1``
+    (7 for the MaNGA 1.6" at 0.5").  Radii are in spaxels,
+    ``r**2 = (u - j)**2 + (v - i)**2`` for spaxel ``(i, j)``, evaluated as the
+    MaNGA pipeline does (``exp(-r2 / s2 / 2)`` with ``s2 = (sigma / spaxel)**2``).
+
+    Parameters
+    ----------
+    u, v : ndarray of float64, any shape S
+        Positions in sample units (spaxel ``(i, j)`` samples ``(u, v) = (j, i)``;
+        for the default geometry ``u = x / spaxel + nx / 2 - 1/2``).  Non-finite
+        positions get zero weights.
+    shape : (ny, nx)
+        Output grid.
+    sigma_pixels, rlim_pixels : float
+        Gaussian width and cut-off radius, in spaxels.
+    strict : bool
+        Cut-off ``r < rlim`` (the MaNGA pipeline) instead of ``r <= rlim``.
+
+    Returns
+    -------
+    index : ndarray of int32, shape S + (m * m,)
+        Flattened (row-major ``i * nx + j``) spaxel of each patch element;
+        elements off the grid are clipped onto it and carry zero weight.
+    weight : ndarray of float64, shape S + (m * m,)
+
+    Examples
+    --------
+    >>> index, w = shepard_patch_weights(np.array([3.0]), np.array([3.0]), (8, 8),
+    ...                                  sigma_pixels=1.4, rlim_pixels=3.2)
+    >>> index.shape, float(w.max()), int(index[0, np.argmax(w[0])])
+    ((1, 49), 1.0, 27)
+    """
+    ny, nx = shape
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    bad = ~(np.isfinite(u) & np.isfinite(v))
+    if bad.any():
+        u = np.where(bad, -10.0 * (nx + ny), u)
+        v = np.where(bad, -10.0 * (nx + ny), v)
+    offsets = _shepard_offsets(rlim_pixels)
+    m = offsets.size
+    dx2, cols = _axis_offsets(u, offsets, nx)
+    dy2, rows = _axis_offsets(v, offsets, ny)
+    r2 = dy2[..., :, None] + dx2[..., None, :]
+    rl2 = rlim_pixels**2
+    inside = (r2 < rl2) if strict else (r2 <= rl2)
+    # exp(-r2 / s2 / 2) == exp(r2 / (-2 s2)) bit for bit: scaling by 2 is exact
+    w = np.divide(r2, -2.0 * sigma_pixels**2)
+    np.exp(w, out=w)
+    np.multiply(w, inside, out=w)
+    rows *= np.int32(nx)
+    index = rows[..., :, None] + cols[..., None, :]
+    lead = u.shape
+    return index.reshape(lead + (m * m,)), w.reshape(lead + (m * m,))
+
+
+def drizzle_patch_weights(
+    x_pixels: np.ndarray,
+    y_pixels: np.ndarray,
+    radius_pixels: np.ndarray,
+    shape: tuple[int, int],
+    *,
+    method: str = "exact",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drizzle overlap weights of many drop positions at once, as patches.
+
+    Parameters
+    ----------
+    x_pixels, y_pixels : ndarray, any shape S
+        Drop centres in pixel units of the grid (pixel ``(i, j)`` covers
+        ``[j, j+1) x [i, i+1)``); non-finite positions get zero weights.
+    radius_pixels : ndarray, broadcastable to S
+        Drop radii, pixels.
+    shape : (ny, nx)
+    method : {"exact", "subsample"}
+
+    Returns
+    -------
+    index : ndarray of int32, shape S + (m * m,)
+        Flattened spaxel index (clipped onto the grid; off-grid elements have zero weight).
+    weight : ndarray of float64, shape S + (m * m,)
+        Overlap areas in spaxels.
+    area : ndarray, shape S
+        Each drop's area on an unbounded grid (``1 / alpha`` before the drop-size rescaling).
+
+    Examples
+    --------
+    >>> index, w, area = drizzle_patch_weights(np.array([[3.0, 3.5]]), np.array([[3.0, 3.0]]), 1.0, (6, 6))
+    >>> w.shape, bool(np.allclose(w.sum(axis=-1), np.pi))
+    ((1, 2, 16), True)
+    """
+    from .overlap import circle_pixel_patches
+
+    ny, nx = shape
+    x = np.asarray(x_pixels, dtype=np.float64)
+    y = np.asarray(y_pixels, dtype=np.float64)
+    lead = x.shape
+    r = np.broadcast_to(np.asarray(radius_pixels, dtype=np.float64), lead).ravel()
+    bad = ~(np.isfinite(x) & np.isfinite(y)).ravel()
+    xf = np.where(bad, -10.0 * (nx + ny), x.ravel())
+    yf = np.where(bad, -10.0 * (nx + ny), y.ravel())
+    row0, col0, patches = circle_pixel_patches(xf, yf, r, method=method)
+    area = patches.sum(axis=(1, 2))
+    m = patches.shape[1]
+    offs = np.arange(m)
+    rows = row0[:, None] + offs
+    cols = col0[:, None] + offs
+    rok = (rows >= 0) & (rows < ny)
+    cok = (cols >= 0) & (cols < nx)
+    patches *= rok[:, :, None] & cok[:, None, :]
+    patches[bad] = 0.0
+    rows = np.clip(rows, 0, ny - 1).astype(np.int32) * np.int32(nx)
+    cols = np.clip(cols, 0, nx - 1).astype(np.int32)
+    index = rows[:, :, None] + cols[:, None, :]
+    return index.reshape(lead + (m * m,)), patches.reshape(lead + (m * m,)), area.reshape(lead)
+
+
+def patches_to_matrix(index: np.ndarray, weight: np.ndarray, n_spaxel: int) -> sp.csr_matrix:
+    """The ``(n_spaxel, n_fibre)`` CSR matrix of patches of one channel (zeros dropped).
+
+    Parameters
+    ----------
+    index, weight : ndarray, shape (n_fibre, P)
+        From :func:`shepard_patch_weights` or :func:`drizzle_patch_weights`.
+    n_spaxel : int
+
+    Examples
+    --------
+    >>> index, w = shepard_patch_weights(np.array([3.0]), np.array([3.0]), (8, 8),
+    ...                                  sigma_pixels=1.4, rlim_pixels=3.2)
+    >>> patches_to_matrix(index, w, 64).shape
+    (64, 1)
+    """
+    n, p = weight.shape
+    keep = weight != 0
+    fibre = np.broadcast_to(np.arange(n)[:, None], (n, p))[keep]
+    matrix = sp.csr_matrix((weight[keep], (index[keep], fibre)), shape=(n_spaxel, n))
+    matrix.sum_duplicates()
+    return matrix
+
+
 def drizzle_weights(
     x_arcsec: np.ndarray,
     y_arcsec: np.ndarray,
@@ -124,6 +401,28 @@ def drizzle_weights(
     return matrix.T.tocsr(), area
 
 
+def _mask_bits(den: np.ndarray, low_coverage: float | None) -> np.ndarray:
+    nocov = np.int32((1 << MASK_BITS["NOCOV"]) | (1 << MASK_BITS["DONOTUSE"]))
+    mask = (den <= 0).astype(np.int32)
+    mask *= nocov
+    if low_coverage is not None:
+        low = (den > 0) & (den < low_coverage)
+        mask[low] |= (1 << MASK_BITS["LOWCOV"]) | (1 << MASK_BITS["DONOTUSE"])
+    return mask
+
+
+def _normalise(num: np.ndarray, den: np.ndarray, normalise: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``num / den`` (or ``num``) where ``den > 0``, else 0, in place; and the factor applied (1/den or 1)."""
+    covered = den > 0
+    factor = np.zeros_like(den)
+    if normalise:
+        np.divide(1.0, den, out=factor, where=covered)
+    else:
+        factor[covered] = 1.0
+    num *= factor
+    return num, factor
+
+
 def combine(
     weights: sp.csr_matrix,
     alpha: np.ndarray,
@@ -133,6 +432,8 @@ def combine(
     *,
     normalise: bool = True,
     low_coverage: float | None = None,
+    scaled: sp.csr_matrix | None = None,
+    squared: sp.csr_matrix | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
     """Reconstruct a block of channels.
 
@@ -151,6 +452,9 @@ def combine(
         Divide by ``den = w @ m`` (True) or not (intensity-conserving drizzle).
     low_coverage : float, optional
         Spaxels whose ``den`` is below this value get the LOWCOV bit.
+    scaled, squared : scipy.sparse.csr_matrix, optional
+        Precomputed ``alpha * w`` and ``(alpha * w)**2`` (the same for every
+        block: compute them once and pass them in).
 
     Returns
     -------
@@ -170,25 +474,94 @@ def combine(
     """
     m = valid.astype(np.float64)
     f = np.where(valid, flux, 0.0).astype(np.float64, copy=False)
-    scaled = weights.multiply(alpha[None, :]).tocsr()
+    if scaled is None:
+        scaled = weights.multiply(alpha[None, :]).tocsr()
     num = np.asarray(scaled @ f)
     den = np.asarray(weights @ m)
-    covered = den > 0
-    if normalise:
-        safe = np.where(covered, den, 1.0)
-        cube = np.where(covered, num / safe, 0.0)
-    else:
-        safe = np.ones_like(den)
-        cube = np.where(covered, num, 0.0)
+    cube, factor = _normalise(num, den, normalise)
     var_out = None
     if variance is not None:
         v = np.where(valid, variance, 0.0).astype(np.float64, copy=False)
-        sq = scaled.multiply(scaled).tocsr()
-        var_out = np.where(covered, np.asarray(sq @ v) / safe**2, 0.0)
-    mask = np.zeros(den.shape, dtype=np.int32)
-    nocov = ~covered
-    mask[nocov] |= (1 << MASK_BITS["NOCOV"]) | (1 << MASK_BITS["DONOTUSE"])
-    if low_coverage is not None:
-        low = covered & (den < low_coverage)
-        mask[low] |= (1 << MASK_BITS["LOWCOV"]) | (1 << MASK_BITS["DONOTUSE"])
-    return cube, var_out, den, mask
+        sq = squared if squared is not None else scaled.multiply(scaled).tocsr()
+        var_out = np.asarray(sq @ v)
+        var_out *= factor
+        var_out *= factor
+    return cube, var_out, den, _mask_bits(den, low_coverage)
+
+
+def combine_varying(
+    index: np.ndarray,
+    weight: np.ndarray,
+    flux: np.ndarray,
+    valid: np.ndarray,
+    variance: np.ndarray | None = None,
+    *,
+    alpha: np.ndarray | float,
+    n_spaxel: int,
+    normalise: bool = True,
+    low_coverage: float | None = None,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """Reconstruct a block of channels whose fibre weights differ channel by channel.
+
+    The patches of all fibre-channels form one sparse matrix, block-diagonal
+    over channels (rows: ``channel * n_spaxel + spaxel``; columns: one per
+    fibre-channel, each with the ``P`` patch entries), so the numerator and
+    coverage of every channel come from one sparse product with two vectors
+    and the variance from a second one -- no loop over channels or fibres.
+
+    Parameters
+    ----------
+    index, weight : ndarray, shape (n_channel, n_fibre, P)
+        Patches of raw weights ``w`` (from :func:`shepard_patch_weights` or
+        :func:`drizzle_patch_weights`), spaxels flattened row-major.
+    flux, valid : ndarray, shape (n_channel, n_fibre)
+        Fibre fluxes and the fibre-channels to use (channel axis first).
+    variance : ndarray, shape (n_channel, n_fibre), optional
+        Fibre variances (ignored where not valid).
+    alpha : float or ndarray broadcastable to (n_channel, n_fibre)
+        Per-fibre(-channel) scaling.
+    n_spaxel : int
+        ``ny * nx``.
+    normalise : bool
+        Divide by ``den = sum_k w m`` (see :func:`combine`).
+    low_coverage : float, optional
+        LOWCOV threshold on ``den``.
+
+    Returns
+    -------
+    cube, variance, den, mask : ndarray, shape (n_channel, n_spaxel)
+        As :func:`combine`, but with the channel axis *first*.
+
+    Examples
+    --------
+    >>> index, w = shepard_patch_weights(np.array([[3.0, 4.0], [3.5, 4.5]]), np.full((2, 2), 3.0),
+    ...                                  (8, 8), sigma_pixels=1.4, rlim_pixels=3.2)
+    >>> cube, var, den, mask = combine_varying(index, w, np.ones((2, 2)), np.ones((2, 2), bool),
+    ...                                        alpha=0.5, n_spaxel=64)
+    >>> cube.shape, float(cube[0, 27]), int(mask[0, 27]), int(mask[0, 0])
+    ((2, 64), 0.5, 0, 1025)
+    """
+    nc, nf, p = weight.shape
+    n = nc * nf
+    big = nc * n_spaxel
+    itype = np.int32 if max(big, n * p) < 2**31 - 1 else np.int64
+    rows = index.astype(itype, copy=False) + (np.arange(nc, dtype=itype) * itype(n_spaxel))[:, None, None]
+    indptr = np.arange(0, n * p + 1, p, dtype=itype)
+    matrix = sp.csc_matrix((weight.reshape(-1), rows.reshape(-1), indptr), shape=(big, n))
+    a = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (nc, nf))
+    rhs = np.empty((n, 2))
+    rhs[:, 0] = np.where(valid, flux, 0.0).ravel()
+    rhs[:, 0] *= a.ravel()
+    rhs[:, 1] = np.asarray(valid, dtype=np.float64).ravel()
+    out = matrix @ rhs
+    num = out[:, 0].reshape(nc, n_spaxel)
+    den = out[:, 1].reshape(nc, n_spaxel)
+    cube, factor = _normalise(num, den, normalise)
+    var_out = None
+    if variance is not None:
+        vv = np.where(valid, variance, 0.0) * (a * a)
+        matrix.data = weight.reshape(-1) ** 2
+        var_out = (matrix @ vv.ravel()).reshape(nc, n_spaxel)
+        var_out *= factor
+        var_out *= factor
+    return cube, var_out, den, _mask_bits(den, low_coverage)

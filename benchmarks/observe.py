@@ -1,0 +1,81 @@
+"""Benchmark: the whole observing chain on a TNG-sized cube.
+
+A 300 x 300 x 250 float32 LOSVD cube (synthetic exponential disc) observed
+with ``rifs_xr.observe``: z = 0.03, 1.5" MaNGA seeing (folded into the fibre
+operator), MaNGA N127 (381 fibres), LSF ``"auto"`` (MaNGA, sigma = 74 km/s
+for a velocity cube), modified Shepard onto 74 x 74 spaxels; then computed.
+
+Printed: the time of the ``observe`` call (builds the operators and the lazy
+graph) and of ``Observation.compute()``; then each stage on its own with the
+previous stage's result in memory (fibres + seeing, LSF, reconstruction); and,
+beside them, the one-pass floor (``cube.flux.sum()``).
+
+Run: ``.venv/bin/python benchmarks/observe.py [--repeat 3]``.  Target: under 1 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import dask
+import numpy as np
+
+import rifs_xr
+from rifs_xr.designs import IFUDesign
+from rifs_xr.lsf import LSF
+from rifs_xr.synthetic import exponential_disc
+
+
+def _timed(func, repeat: int) -> tuple[tuple[float, float], object]:
+    """(first, best) wall-clock time of ``repeat`` calls, and the last result."""
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = func()
+        times.append(time.perf_counter() - t0)
+    return (times[0], min(times)), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    galaxy = exponential_disc(n_pixels=300, pixel_scale_kpc=0.2, vlim_kms=500, delv_kms=4, dtype=np.float32)
+    cube = galaxy.to_dataset()
+    design = IFUDesign.manga("N127")
+    print(f"cube {dict(cube.sizes)} {cube.flux.dtype}; N127, z = 0.03, seeing 1.5\", LSF auto, Shepard;"
+          f" {os.cpu_count()} cores")
+    rows = []
+    with dask.config.set(scheduler="threads"):
+        floor, _ = _timed(lambda: cube.flux.sum().compute(), args.repeat)
+
+        def chain():
+            return rifs_xr.observe(cube, design=design, redshift=0.03, seeing=1.5, lsf="auto")
+
+        t_call, obs = _timed(chain, args.repeat)
+        t_compute, done = _timed(lambda: obs.compute(), args.repeat)
+        t_total, _ = _timed(lambda: chain().compute(), args.repeat)
+        rows += [("observe(): build", t_call), ("Observation.compute()", t_compute), ("whole chain", t_total)]
+        assert done.cube.flux.shape == (250, 74, 74), done.cube.flux.shape
+        # stage by stage, each input in memory
+        t_fib, rss = _timed(
+            lambda: rifs_xr.observe_fibres(cube, design, redshift=0.03, seeing=1.5).compute(), args.repeat
+        )
+        t_lsf, rss_lsf = _timed(lambda: rifs_xr.apply_lsf(rss, LSF.manga()).compute(), args.repeat)
+        t_rec, _ = _timed(lambda: rifs_xr.reconstruct(rss_lsf).compute(), args.repeat)
+        rows += [("  stage: fibres + seeing", t_fib), ("  stage: LSF", t_lsf), ("  stage: reconstruct", t_rec)]
+    rows.append(("floor: cube.flux.sum()", floor))
+    print(f"\n{'[s]':30s} {'best':>8s} {'first':>8s}")
+    for name, (first, best) in rows:
+        print(f"{name:30s} {best:8.3f} {first:8.3f}")
+    stages = {name.split(": ")[1]: t[1] for name, t in rows if name.startswith("  stage")}
+    top = max(stages, key=stages.get)
+    print(f"\nwhole chain = {t_total[1] / floor[1]:.1f} x the one-pass floor; dominant stage: {top}"
+          f" ({stages[top] / sum(stages.values()):.0%} of the stage times)")
+    print(f"(best of {args.repeat}; load average {os.getloadavg()[0]:.1f})")
+
+
+if __name__ == "__main__":
+    main()
