@@ -11,15 +11,95 @@ Nothing here stores scheduler state: whatever dask scheduler is active
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
 
 from ._validate import positive_int
 from .errors import ValidationError
 
-__all__ = ["DEFAULT_BLOCK_BYTES", "channel_block_size", "resolve_channel_chunks"]
+__all__ = [
+    "DEFAULT_BLOCK_BYTES",
+    "BLOCK_BYTES_CONFIG",
+    "default_block_bytes",
+    "parse_block_bytes",
+    "channel_block_size",
+    "resolve_channel_chunks",
+]
 
 #: Default memory budget for one channel block of the input cube, in bytes
 #: (64 MiB).  The chain holds a few blocks per worker thread at a time.
 DEFAULT_BLOCK_BYTES: int = 64 * 2**20
+
+#: Dask configuration key that overrides :data:`DEFAULT_BLOCK_BYTES` for the
+#: whole session (``dask.config.set({"rifs_xr.block_bytes": "32 MiB"})``, or
+#: the environment variable ``DASK_RIFS_XR__BLOCK_BYTES``).
+BLOCK_BYTES_CONFIG: str = "rifs_xr.block_bytes"
+
+
+def parse_block_bytes(value: Any, name: str = "block_bytes") -> int:
+    """A memory budget in bytes from a number or a string such as ``"64 MiB"``.
+
+    Parameters
+    ----------
+    value : int, float or str
+        Bytes (> 0), or a size string understood by :func:`dask.utils.parse_bytes`.
+    name : str
+        Argument name for error messages.
+
+    Returns
+    -------
+    int
+        The budget in bytes.
+
+    Raises
+    ------
+    ValidationError
+        If ``value`` is not a positive size.
+
+    Examples
+    --------
+    >>> parse_block_bytes("64 MiB"), parse_block_bytes(1e6)
+    (67108864, 1000000)
+    """
+    if isinstance(value, str):
+        from dask.utils import parse_bytes
+
+        try:
+            parsed = parse_bytes(value)
+        except (ValueError, TypeError):
+            raise ValidationError(
+                f"{name}={value!r} is not a size; give bytes as a number or a string such as '64 MiB'"
+            ) from None
+        value = parsed
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not value > 0:
+        raise ValidationError(f"{name} must be a positive number of bytes (or e.g. '64 MiB'), got {value!r}")
+    if not math.isfinite(float(value)):
+        raise ValidationError(f"{name} must be a finite number of bytes, got {value!r}")
+    return int(value)
+
+
+def default_block_bytes() -> int:
+    """The session's default channel-block budget, in bytes.
+
+    :data:`DEFAULT_BLOCK_BYTES` (64 MiB) unless the dask configuration key
+    :data:`BLOCK_BYTES_CONFIG` (``"rifs_xr.block_bytes"``) is set.
+
+    Examples
+    --------
+    >>> import dask
+    >>> default_block_bytes() == DEFAULT_BLOCK_BYTES
+    True
+    >>> with dask.config.set({"rifs_xr.block_bytes": "16 MiB"}):
+    ...     default_block_bytes()
+    16777216
+    """
+    import dask
+
+    value = dask.config.get(BLOCK_BYTES_CONFIG, None)
+    if value is None:
+        return DEFAULT_BLOCK_BYTES
+    return parse_block_bytes(value, name=f"the dask config value {BLOCK_BYTES_CONFIG!r}")
 
 
 def channel_block_size(
@@ -33,8 +113,10 @@ def channel_block_size(
         Cube shape.
     itemsize : int
         Bytes per value (4 for float32).
-    block_bytes : int, optional
-        Memory budget for one block, in bytes (default :data:`DEFAULT_BLOCK_BYTES`).
+    block_bytes : int or str, optional
+        Memory budget for one block, in bytes or as a string such as
+        ``"64 MiB"`` (default :func:`default_block_bytes`: 64 MiB unless the
+        dask config key ``"rifs_xr.block_bytes"`` says otherwise).
 
     Returns
     -------
@@ -50,10 +132,10 @@ def channel_block_size(
     --------
     >>> channel_block_size(3000, 512, 512, 4, block_bytes=64 * 2**20)
     64
+    >>> channel_block_size(3000, 512, 512, 4, block_bytes="16 MiB")
+    16
     """
-    budget = DEFAULT_BLOCK_BYTES if block_bytes is None else block_bytes
-    if isinstance(budget, bool) or not isinstance(budget, (int, float)) or not budget > 0:
-        raise ValidationError(f"block_bytes must be a positive number of bytes, got {block_bytes!r}")
+    budget = default_block_bytes() if block_bytes is None else parse_block_bytes(block_bytes)
     plane = ny * nx * itemsize
     if budget < plane:
         raise ValidationError(
@@ -66,7 +148,13 @@ def channel_block_size(
 def resolve_channel_chunks(
     chunks: int | None, n_channel: int, ny: int, nx: int, itemsize: int, *, block_bytes: int | None = None
 ) -> int:
-    """Channels per chunk: ``chunks`` when given (validated), else from the memory budget."""
+    """Channels per chunk: ``chunks`` when given (validated), else from the memory budget.
+
+    Examples
+    --------
+    >>> resolve_channel_chunks(None, 3000, 512, 512, 4), resolve_channel_chunks(10, 5, 4, 4, 8)
+    (64, 5)
+    """
     if chunks is None:
         return channel_block_size(n_channel, ny, nx, itemsize, block_bytes=block_bytes)
     size = positive_int("chunks", chunks)

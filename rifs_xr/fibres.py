@@ -184,7 +184,11 @@ def _block_matrix(wavelength: np.ndarray, *, patches, seeing, scale_arcsec, shap
     from scipy.signal import fftconvolve
 
     row0, col0, weights = patches
-    kernel = seeing.kernel(scale_arcsec, wavelength_angstrom=float(np.mean(wavelength)))
+    lam = np.asarray(wavelength, dtype=float)
+    # observe_fibres passes each channel's seeing-block wavelength (constant inside a block), so the
+    # kernel does not depend on how the memory chunks cut the seeing blocks
+    representative = float(lam[0]) if np.all(lam == lam[0]) else float(np.mean(lam))
+    kernel = seeing.kernel(scale_arcsec, wavelength_angstrom=representative)
     half = kernel.shape[0] // 2
     fused = fftconvolve(weights, kernel[::-1, ::-1][None], mode="full", axes=(1, 2))
     matrix, _ = patches_to_csr(row0 - half, col0 - half, fused, shape)
@@ -298,7 +302,13 @@ def observe_fibres(
             blocks = psf.channel_blocks(cube["channel"].values, tolerance=seeing_tolerance)
         chunks = _intersect_chunks(flux.chunks[0] if flux.chunks else (flux.sizes["channel"],), blocks)
         flux = flux.chunk({"channel": chunks})
-        wave = cube["channel"].chunk({"channel": chunks})
+        # one wavelength per seeing block (its mean), repeated over the block's channels, so that the
+        # kernel of a chunk does not depend on where the memory chunks cut the seeing blocks
+        channel_values = np.asarray(cube["channel"].values, dtype=float)
+        starts = np.array([blk.start for blk in blocks], dtype=np.intp)
+        lengths = np.array([blk.stop - blk.start for blk in blocks], dtype=np.intp)
+        block_wave = np.repeat(np.add.reduceat(channel_values, starts) / lengths, lengths)
+        wave = xr.DataArray(block_wave, dims="channel", coords={"channel": cube["channel"]}).chunk({"channel": chunks})
         kwargs = {"patches": patches[:3], "seeing": psf, "scale_arcsec": scale, "shape": shape}
 
         def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:

@@ -107,6 +107,43 @@ def _pixel_area(cube: xr.Dataset) -> tuple[float, str]:
     return scale * scale, unit
 
 
+def _block_sums(block: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    """``sum m``, ``sum m dv``, ``sum m dv**2``, ``sum m**2`` over the first axis of one channel block.
+
+    Returns shape ``(4, 1, *rest)`` (one partial sum per block, to be added over blocks).
+    """
+    w = dv.reshape((-1,) + (1,) * (block.ndim - 1))
+    weighted = block * w
+    sums = [block.sum(axis=0), weighted.sum(axis=0), (weighted * w).sum(axis=0), (block * block).sum(axis=0)]
+    return np.stack(sums)[:, None]
+
+
+def _channel_sums(m: xr.DataArray, dv: xr.DataArray) -> tuple[xr.DataArray, ...]:
+    """The four channel sums of the moments, in one pass over the data.
+
+    For dask-backed data every channel block is reduced by one task to its
+    four partial sums, so each block is read once and freed at once (four
+    separate reductions would make dask hold every block until all four had
+    seen it: the whole cube in memory).
+    """
+    rest = [d for d in m.dims if d != "channel"]
+    data = m.transpose("channel", *rest).data
+    coords = {k: c for k, c in m.coords.items() if "channel" not in c.dims}
+    if isinstance(data, np.ndarray) or not hasattr(data, "chunks"):
+        totals = _block_sums(np.asarray(data), np.asarray(dv.values))[:, 0]
+    else:
+        import dask.array as da
+
+        dv_lazy = da.from_array(np.asarray(dv.values, dtype=np.float64), chunks=(data.chunks[0],))
+        index = tuple(range(1, data.ndim))
+        parts = da.blockwise(
+            _block_sums, (-1, 0) + index, data, (0,) + index, dv_lazy, (0,),
+            new_axes={-1: 4}, adjust_chunks={0: 1}, dtype=np.float64, meta=np.empty((0,) * (data.ndim + 1)),
+        )
+        totals = parts.sum(axis=1)
+    return tuple(xr.DataArray(totals[i], dims=rest, coords=coords) for i in range(4))
+
+
 def moments(cube: xr.Dataset, *, variable: str = "flux") -> xr.Dataset:
     """Surface density, mean velocity and dispersion maps of a velocity cube (lazy).
 
@@ -201,10 +238,7 @@ def moments(cube: xr.Dataset, *, variable: str = "flux") -> xr.Dataset:
     m = data.astype(np.float64)
     if "channel" in m.coords:
         m = m.drop_vars("channel")
-    v1 = m.sum("channel", skipna=False)
-    s1 = (m * dv).sum("channel", skipna=False)
-    s2 = (m * (dv * dv)).sum("channel", skipna=False)
-    v2 = (m * m).sum("channel", skipna=False)
+    v1, s1, s2, v2 = _channel_sums(m, dv)
 
     v1_pos = v1.where(v1 > 0)  # NaN where no signal: divisions below then stay NaN, without warnings
     shift = s1 / v1_pos

@@ -123,17 +123,22 @@ class Observation:
 
         return moments(self.cube)
 
-    def compute(self) -> "Observation":
-        """Load both products into memory (with the active dask scheduler)."""
-        import dask
+    def compute(self, *, progress: bool | None = False) -> "Observation":
+        """Load both products into memory, together, with the active dask scheduler.
 
-        rss, cube = dask.compute(self.rss, self.cube)
+        ``progress``: show progress (see :func:`rifs_xr.progress.compute_with_progress`;
+        None shows it in a terminal or notebook).
+        """
+        from .progress import compute_with_progress
+
+        rss, cube = compute_with_progress(self.rss, self.cube, progress=progress, description="computing observation")
         return Observation(rss=rss, cube=cube)
 
     def to_zarr(self, path: Any, **options: Any) -> Any:
-        """Write to one Zarr group (``rss`` and ``cube`` sub-groups, a completion mark last).
+        """Write to one Zarr group (``rss`` and ``cube`` sub-groups, a completion mark last), streaming.
 
-        See :func:`rifs_xr.store.write_observation` for the options.
+        See :func:`rifs_xr.store.write_observation` for the options (``group``,
+        ``overwrite``, ``progress``, ``extra``, ``attrs``, ...).  Returns the group's path.
         """
         from .store import write_observation
 

@@ -2,73 +2,306 @@
 
 Layout of an observation group::
 
-    <group>/            attrs: rifs_product = "observation", rifs_complete = 1 (written last)
-    <group>/rss/        flux, ivar (fibre, channel); chunks (all fibres, channel block)
+    <group>/            attrs: rifs_product = "observation", rifs_parts = "rss,cube",
+                               rifs_complete = 1 (written last)
+    <group>/rss/        flux, ivar, mask (fibre, channel); chunks (all fibres, channel block)
     <group>/cube/       flux, ivar, mask (channel, y, x); chunks (channel block, full y, full x)
 
-Dask chunks are made uniform along ``channel`` before writing so that they
-match the Zarr chunks exactly (misaligned parallel writes can silently lose
-data); groups are written with ``consolidated=False``.  Writing first removes
-any completion mark, so an interrupted write leaves a group that
-:func:`open_observation` refuses.
+How a write goes (:func:`write_observation`):
+
+1. Everything is validated and the lazy products are prepared (chunks,
+   encodings, attributes) before the store is touched.
+2. The group's completion mark is set to 0 and its old parts are removed.
+3. Every part is declared with ``Dataset.to_zarr(compute=False,
+   consolidated=False)`` and all parts are then computed *together*, with the
+   active dask scheduler and a progress display
+   (:func:`rifs_xr.progress.compute_with_progress`), so that the stages they
+   share (the fibre spectra feed the cube) run once.
+4. The completion mark ``rifs_complete = 1`` is written last.
+
+An exception at any point before step 4 (a failing block, an interrupt)
+leaves a group that :func:`open_observation` refuses.  Dask chunks are made
+equal to the Zarr chunks before writing (misaligned parallel writes can lose
+data silently): one channel block per chunk, the other axes whole.  The
+channel block is the products' own dask block (which follows the input cube's
+memory budget) or, for in-memory products, the budget of
+:func:`rifs_xr._dask.channel_block_size`.  Variables are compressed (Zstandard
+level 1 by default) and carry CF-style ``long_name`` /
+``units`` attributes.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping
 from typing import Any
 
+import dask
 import numpy as np
 import xarray as xr
 import zarr
 
-from .errors import IncompleteObservationError, StoreError
+from ._dask import channel_block_size
+from .errors import IncompleteObservationError, StoreError, ValidationError
 
-__all__ = ["write_observation", "open_observation", "is_complete", "COMPLETE_ATTR"]
+__all__ = [
+    "write_observation",
+    "open_observation",
+    "is_complete",
+    "output_channel_block",
+    "default_compressors",
+    "COMPLETE_ATTR",
+    "PRODUCT_ATTR",
+    "PARTS_ATTR",
+]
 
-#: Attribute marking a fully written observation group.
+#: Attribute marking a fully written observation group (1), written last.
 COMPLETE_ATTR = "rifs_complete"
+#: Attribute naming what a group holds (``"observation"``).
+PRODUCT_ATTR = "rifs_product"
+#: Attribute listing the sub-groups of an observation (comma separated).
+PARTS_ATTR = "rifs_parts"
+
+_LONG_NAMES = {
+    ("rss", "flux"): "fibre flux",
+    ("rss", "ivar"): "inverse variance of the fibre flux",
+    ("rss", "mask"): "invalid fibre-channel (True = masked)",
+    ("cube", "flux"): "flux per spaxel",
+    ("cube", "ivar"): "inverse variance of the flux per spaxel",
+    ("cube", "mask"): "spaxel-channel mask bits",
+}
 
 
-def _uniform_channel_chunks(ds: xr.Dataset) -> xr.Dataset:
-    out = ds.copy()
-    for name, var in ds.data_vars.items():
-        out[name].encoding = {}
-        if var.chunks is None or "channel" not in var.dims:
-            continue
-        axis = var.dims.index("channel")
-        sizes = var.chunks[axis]
-        if len(set(sizes[:-1])) > 1 or (len(sizes) > 1 and sizes[-1] > sizes[0]):
-            out[name] = var.chunk({"channel": max(sizes)})
-        others = {d: -1 for d in var.dims if d != "channel"}
-        out[name] = out[name].chunk(others)
-    for name in out.coords:
-        out[name].encoding = {}
-    return out
+def default_compressors() -> tuple[Any, ...]:
+    """The codecs that compress every stored variable: Zstandard, level 1 (fast, as good as higher levels here).
 
+    Examples
+    --------
+    >>> default_compressors()[0].level
+    1
+    """
+    from zarr.codecs import ZstdCodec
 
-def _storable(ds: xr.Dataset) -> xr.Dataset:
-    from .observe import _json_safe
-
-    out = _uniform_channel_chunks(ds)
-    out.attrs = _json_safe(dict(ds.attrs))
-    for name in out.variables:
-        out[name].attrs = _json_safe(dict(out[name].attrs))
-    return out
+    return (ZstdCodec(level=1),)
 
 
 def _group_path(path: str, group: str | None) -> str:
     return path if not group else f"{path.rstrip('/')}/{group.strip('/')}"
 
 
-def is_complete(path: Any, group: str | None = None) -> bool:
-    """Whether the observation group at ``path``/``group`` carries its completion mark."""
+def _norm_group(group: Any) -> str:
+    if group is None:
+        return ""
+    if not isinstance(group, str):
+        raise ValidationError(f"group must be a string such as 'observations/0001' or None, got {group!r}")
+    parts = [p for p in group.strip("/").split("/") if p]
+    if any(p in (".", "..") for p in parts):
+        raise ValidationError(f"group={group!r} must not contain '.' or '..' components")
+    return "/".join(parts)
+
+
+def _store_path(path: Any) -> str:
+    if not isinstance(path, (str, os.PathLike)):
+        raise ValidationError(
+            f"path must be a directory path (str or path-like) for a Zarr store, got {type(path).__name__}"
+        )
+    return os.fspath(path)
+
+
+def _open_node(store: str, group: str) -> Any:
+    """The Zarr group at ``store``/``group``, or None if there is none."""
+    if not os.path.exists(store):
+        return None
     try:
-        root = zarr.open_group(os.fspath(path), path=group or "", mode="r")
+        return zarr.open_group(store, path=group, mode="r")
     except Exception:  # missing or unreadable group
+        return None
+
+
+def is_complete(path: Any, group: str | None = None) -> bool:
+    """Whether the observation group at ``path``/``group`` carries its completion mark.
+
+    Parameters
+    ----------
+    path : str or path-like
+        Zarr store (a directory).
+    group : str, optional
+        Group inside the store (default: the root).
+
+    Returns
+    -------
+    bool
+        True only for a group whose ``rifs_complete`` attribute is 1.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> is_complete(tempfile.mkdtemp() + "/nothing.zarr")
+    False
+    """
+    node = _open_node(_store_path(path), _norm_group(group))
+    if node is None:
         return False
-    return bool(root.attrs.get(COMPLETE_ATTR, False))
+    return bool(node.attrs.get(COMPLETE_ATTR, False))
+
+
+def output_channel_block(ds: xr.Dataset, *, block_bytes: Any = None) -> int:
+    """Channels per Zarr chunk for a product: its dask channel block, else the memory budget.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A product with a ``channel`` dimension (``flux`` decides when present).
+    block_bytes : int or str, optional
+        Memory budget used when ``flux`` is not dask-backed (default
+        :func:`rifs_xr._dask.default_block_bytes`).
+
+    Returns
+    -------
+    int
+        The largest dask chunk along ``channel`` of ``flux`` (so that writing
+        needs no merge of blocks), or as many channels as fit in the budget.
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> ds = xr.Dataset({"flux": (("channel", "y", "x"), np.zeros((100, 4, 4), "f4"))})
+    >>> output_channel_block(ds.chunk({"channel": 30})), output_channel_block(ds, block_bytes=640)
+    (30, 10)
+    """
+    if "channel" not in ds.dims:
+        raise ValidationError(f"the product has no 'channel' dimension (dims {dict(ds.sizes)})")
+    var = ds["flux"] if "flux" in ds.data_vars and "channel" in ds["flux"].dims else None
+    if var is None:
+        candidates = [v for v in ds.data_vars.values() if "channel" in v.dims]
+        var = candidates[0] if candidates else None
+    if var is not None and var.chunks is not None:
+        return int(max(var.chunks[var.dims.index("channel")]))
+    n_channel = int(ds.sizes["channel"])
+    if var is None:
+        return n_channel
+    rest = int(np.prod([var.sizes[d] for d in var.dims if d != "channel"], dtype=np.int64))
+    itemsize = max(int(var.dtype.itemsize), 1)
+    return channel_block_size(n_channel, 1, max(rest, 1), itemsize, block_bytes=block_bytes)
+
+
+def _inverse_square_units(units: Any) -> str | None:
+    """``units**-2`` as a string astropy parses back, or None when ``units`` is missing or unknown."""
+    if not isinstance(units, str) or not units.strip():
+        return None
+    import astropy.units as u
+
+    try:
+        return (u.Unit(units) ** -2).to_string()
+    except (ValueError, TypeError):
+        return None
+
+
+def _cf_attrs(part: str, name: str, ds: xr.Dataset) -> dict[str, Any]:
+    """CF-style ``long_name``/``units``; ivar and mask never inherit the flux's own description."""
+    attrs = dict(ds[name].attrs)
+    long_name = _LONG_NAMES.get((part, name))
+    flux_units = ds["flux"].attrs.get("units") if "flux" in ds.variables else None
+    if name == "flux" and long_name is not None:
+        attrs.setdefault("long_name", long_name)
+    elif name == "ivar":
+        attrs["long_name"] = long_name or "inverse variance of flux"
+        attrs.pop("units", None)
+        inverse_square = _inverse_square_units(flux_units)
+        if inverse_square:
+            attrs["units"] = inverse_square
+    elif name == "mask":
+        attrs["long_name"] = long_name or "mask"
+        attrs.pop("units", None)
+    return attrs
+
+
+def _prepare(part: str, ds: xr.Dataset, block: int, compressors: Any) -> tuple[xr.Dataset, dict[str, dict[str, Any]]]:
+    """Chunks aligned with the Zarr chunks, encodings, JSON-safe attributes (lazy: computes nothing)."""
+    from .observe import _json_safe
+
+    out = ds.copy()
+    encoding: dict[str, dict[str, Any]] = {}
+    for name in list(out.variables):
+        var = out[name]
+        if name in out.indexes and var.ndim == 1 and name == var.dims[0]:
+            out[name].encoding = {}
+            out[name].attrs = _json_safe(dict(var.attrs))
+            continue  # index coordinates are numpy and written whole
+        sizes = tuple(int(var.sizes[d]) for d in var.dims)
+        chunks = tuple(min(block, n) if d == "channel" else n for d, n in zip(var.dims, sizes))
+        chunks = tuple(max(c, 1) for c in chunks)
+        data = var.variable
+        if data.chunks is not None:
+            wanted = {d: (c if d == "channel" else -1) for d, c in zip(var.dims, chunks)}
+            data = data.chunk(wanted)
+        attrs = _cf_attrs(part, name, out) if name in out.data_vars else dict(var.attrs)
+        new = xr.Variable(var.dims, data.data, attrs=_json_safe(attrs))
+        if name in out.data_vars:
+            out[name] = new
+        else:
+            out = out.assign_coords({name: new})
+        enc: dict[str, Any] = {"chunks": chunks}
+        if compressors is not None and name in ds.data_vars:
+            enc["compressors"] = tuple(compressors)
+        encoding[name] = enc
+    out.attrs = _json_safe(dict(ds.attrs))
+    return out, encoding
+
+
+def _check_observation(observation: Any) -> None:
+    for name, dims in (("rss", ("fibre", "channel")), ("cube", ("channel", "y", "x"))):
+        ds = getattr(observation, name, None)
+        if not isinstance(ds, xr.Dataset):
+            raise ValidationError(
+                f"observation must be an Observation with Dataset attributes rss and cube (from rifs_xr.observe),"
+                f" got {type(observation).__name__} whose {name!r} is {type(ds).__name__}"
+            )
+        if "flux" not in ds.data_vars or set(ds["flux"].dims) != set(dims):
+            got = None if "flux" not in ds.data_vars else ds["flux"].dims
+            raise ValidationError(f"observation.{name} needs flux with dims {dims}, got {got}")
+
+
+def _check_extra(extra: Any) -> dict[str, xr.Dataset]:
+    if extra is None:
+        return {}
+    if not isinstance(extra, Mapping):
+        raise ValidationError(f"extra must be a dict of name -> xarray.Dataset, got {type(extra).__name__}")
+    out = {}
+    for name, ds in extra.items():
+        if not isinstance(name, str) or not name or "/" in name or name in ("rss", "cube") or name.startswith("."):
+            raise ValidationError(
+                f"extra part names must be non-empty strings without '/', other than 'rss' and 'cube'; got {name!r}"
+            )
+        if isinstance(ds, xr.DataArray):
+            ds = ds.to_dataset(name=ds.name or name)
+        if not isinstance(ds, xr.Dataset):
+            raise ValidationError(f"extra[{name!r}] must be an xarray.Dataset, got {type(ds).__name__}")
+        out[name] = ds
+    return out
+
+
+def _clear_target(store: str, target: str, overwrite: bool) -> Any:
+    """Open (creating) the target group, after checking what it holds; remove its old parts."""
+    where = _group_path(store, target or None)
+    existing = _open_node(store, target)
+    if existing is not None:
+        is_observation = existing.attrs.get(PRODUCT_ATTR) == "observation"
+        members = list(existing.keys())
+        if not is_observation and members:
+            raise StoreError(
+                f"{where} already holds {members[:5]} and is not an observation group; write the observation to"
+                " a new group (group='...') or another path"
+            )
+        if is_observation and bool(existing.attrs.get(COMPLETE_ATTR, False)) and not overwrite:
+            raise StoreError(f"{where} already holds a complete observation; pass overwrite=True to replace it")
+    root = zarr.open_group(store, mode="a", zarr_format=3)
+    node = root.require_group(target) if target else root
+    node.attrs[COMPLETE_ATTR] = 0  # not complete until the very end
+    for name in list(node.keys()):  # parts of an earlier (complete or interrupted) write
+        del node[name]
+    return node
 
 
 def write_observation(
@@ -78,78 +311,182 @@ def write_observation(
     group: str | None = None,
     overwrite: bool = False,
     compute: bool = True,
-    extra: dict[str, xr.Dataset] | None = None,
-    attrs: dict[str, Any] | None = None,
+    extra: Mapping[str, xr.Dataset] | None = None,
+    attrs: Mapping[str, Any] | None = None,
+    progress: bool | None = None,
+    block_bytes: Any = None,
+    compressors: Any = "default",
 ) -> str:
-    """Write an :class:`~rifs_xr.observe.Observation` to a Zarr group.
+    """Write an :class:`~rifs_xr.observe.Observation` to a Zarr v3 group, streaming.
 
     Parameters
     ----------
     observation : Observation
-        Lazy products; they are computed while writing, with the active dask scheduler.
+        Lazy (or computed) products; they are computed while writing, channel
+        block by channel block, with the active dask scheduler (threaded by
+        default, a ``distributed.Client`` when one is active).
     path : str or path-like
-        Zarr store (a directory).
+        Zarr store (a directory; created if missing).
     group : str, optional
-        Group inside the store (default: the root).
+        Group inside the store (default: the root), e.g. ``"obs/0001"``.
     overwrite : bool
-        Replace an existing observation (complete or not).  Without it an
-        existing *complete* group is an error, an incomplete one is redone.
+        Replace an existing complete observation.  Without it that is an
+        error; an incomplete one (an interrupted write) is always redone.  A
+        non-empty group that is not an observation is never overwritten.
     compute : bool
         Must be True (the completion mark can only follow the data).
     extra : dict of Dataset, optional
         More sub-groups to write (e.g. ``{"truth": ideal_moments}``).
     attrs : dict, optional
         Attributes of the observation group.
+    progress : bool or None
+        Show progress (see :func:`rifs_xr.progress.compute_with_progress`):
+        None (default) shows it in a terminal or a notebook.
+    block_bytes : int or str, optional
+        Budget for one Zarr chunk of in-memory products (dask-backed products
+        keep their own channel blocks).
+    compressors : "default", None or sequence of zarr codecs
+        ``"default"``: :func:`default_compressors`; None: uncompressed.
 
     Returns
     -------
     str
-        The group's path.
-    """
-    if not compute:
-        raise StoreError("write_observation needs compute=True: the completion mark must be written after the data")
-    store = os.fspath(path)
-    target = group or ""
-    if is_complete(store, group) and not overwrite:
-        raise StoreError(
-            f"{_group_path(store, group)} already holds a complete observation; pass overwrite=True to replace it"
-        )
-    root = zarr.open_group(store, mode="a")
-    node = root.require_group(target) if target else root
-    node.attrs.pop(COMPLETE_ATTR, None)  # not complete until the very end
-    node.attrs.update({"rifs_product": "observation", COMPLETE_ATTR: 0})
-    parts = {"rss": observation.rss, "cube": observation.cube, **(extra or {})}
-    for name, ds in parts.items():
-        sub = f"{target}/{name}" if target else name
-        _storable(ds).to_zarr(store, group=sub, mode="w", consolidated=False, zarr_format=3)
-    from .observe import _json_safe
+        The group's path (``path`` or ``path/group``).
 
+    Raises
+    ------
+    ValidationError
+        Bad arguments (nothing is written).
+    StoreError
+        The group holds a complete observation and ``overwrite`` is False,
+        or holds something else.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from rifs_xr import observe, synthetic
+    >>> galaxy = synthetic.exponential_disc(n_pixels=40, vlim_kms=40.0, delv_kms=10.0, galaxy_id="doc")
+    >>> obs = observe(galaxy.to_dataset(), design="N19", redshift=0.03, seeing=1.5)
+    >>> where = write_observation(obs, tempfile.mkdtemp() + "/obs.zarr", progress=False)
+    >>> is_complete(where)
+    True
+    """
+    if compute is not True:
+        raise ValidationError(
+            "write_observation needs compute=True: the completion mark must be written after the data"
+        )
+    store = _store_path(path)
+    target = _norm_group(group)
+    _check_observation(observation)
+    parts = {"rss": observation.rss, "cube": observation.cube, **_check_extra(extra)}
+    if attrs is not None and not isinstance(attrs, Mapping):
+        raise ValidationError(f"attrs must be a dict, got {type(attrs).__name__}")
+    if not isinstance(progress, (bool, type(None))):
+        raise ValidationError(f"progress must be True, False or None, got {progress!r}")
+    if isinstance(compressors, str):
+        if compressors != "default":
+            raise ValidationError(
+                f"compressors must be 'default', None or a sequence of zarr codecs, got {compressors!r}"
+            )
+        codecs: Any = default_compressors()
+    else:
+        codecs = None if compressors is None else tuple(compressors)
+    block = output_channel_block(observation.cube, block_bytes=block_bytes)
+    prepared = {}
+    for name, ds in parts.items():
+        part_block = block if "channel" in ds.dims else 1
+        prepared[name] = _prepare(name, ds, part_block, codecs)
+
+    from .observe import _json_safe
+    from .progress import compute_with_progress
+
+    node = _clear_target(store, target, overwrite)
+    node.attrs.update({PRODUCT_ATTR: "observation", PARTS_ATTR: ",".join(parts), COMPLETE_ATTR: 0})
+    pending = []
+    for name, (ds, encoding) in prepared.items():
+        sub = f"{target}/{name}" if target else name
+        delayed = ds.to_zarr(
+            store, group=sub, mode="w", consolidated=False, zarr_format=3, encoding=encoding, compute=False
+        )
+        if dask.is_dask_collection(delayed):
+            pending.append(delayed)
+    if pending:
+        compute_with_progress(*pending, progress=progress, description=f"writing {_group_path(store, target or None)}")
     node = zarr.open_group(store, path=target, mode="a")
-    node.attrs.update(_json_safe({**(attrs or {}), "rifs_parts": ",".join(parts), "rifs_written_unix": time.time()}))
-    node.attrs[COMPLETE_ATTR] = 1
-    return _group_path(store, group)
+    final = {**dict(attrs or {}), "rifs_channel_block": int(block), "rifs_written_unix": time.time()}
+    node.attrs.update(_json_safe(final))
+    node.attrs[COMPLETE_ATTR] = 1  # last
+    return _group_path(store, target or None)
 
 
 def open_observation(path: Any, group: str | None = None, *, chunks: Any = None) -> Any:
     """Reopen a written observation lazily; refuse an incomplete one.
 
+    Parameters
+    ----------
+    path : str or path-like
+        Zarr store.
+    group : str, optional
+        Group of the observation inside the store (default: the root).
+    chunks : dict, optional
+        Dask chunks; default: the stored Zarr chunks (one channel block each).
+
+    Returns
+    -------
+    Observation
+        ``rss`` and ``cube`` Datasets backed by dask arrays: nothing is read
+        until computed.
+
     Raises
     ------
+    StoreError
+        No observation group at that place.
     IncompleteObservationError
-        If the group lacks its completion mark (an interrupted or failed write).
+        The group lacks its completion mark (an interrupted or failed write)
+        or one of its parts.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from rifs_xr import observe, synthetic
+    >>> galaxy = synthetic.exponential_disc(n_pixels=40, vlim_kms=40.0, delv_kms=10.0, galaxy_id="doc")
+    >>> path = write_observation(observe(galaxy.to_dataset(), design="N19", redshift=0.03, seeing=1.5),
+    ...                          tempfile.mkdtemp() + "/obs.zarr", progress=False)
+    >>> back = open_observation(path)
+    >>> back.cube.flux.chunks is not None, back.cube.flux.dims
+    (True, ('channel', 'y', 'x'))
     """
     from .observe import Observation
 
-    store = os.fspath(path)
-    if not is_complete(store, group):
-        raise IncompleteObservationError(
-            f"{_group_path(store, group)} is not a complete observation (no '{COMPLETE_ATTR}' mark: the write was"
-            " interrupted or failed); write it again"
+    store = _store_path(path)
+    target = _norm_group(group)
+    where = _group_path(store, target or None)
+    node = _open_node(store, target)
+    if node is None:
+        raise StoreError(
+            f"there is no Zarr group at {where}; check the path and group (write it with write_observation)"
         )
-    prefix = f"{group.strip('/')}/" if group else ""
-    kw = {"consolidated": False, "chunks": {} if chunks is None else chunks}
-    rss = xr.open_zarr(store, group=f"{prefix}rss", **kw)
-    cube = xr.open_zarr(store, group=f"{prefix}cube", **kw)
+    if node.attrs.get(PRODUCT_ATTR) != "observation" and COMPLETE_ATTR not in node.attrs:
+        raise StoreError(
+            f"{where} is not an observation group (no '{PRODUCT_ATTR}' attribute); members: {list(node.keys())[:10]}"
+        )
+    if not bool(node.attrs.get(COMPLETE_ATTR, False)):
+        raise IncompleteObservationError(
+            f"{where} is not a complete observation ({COMPLETE_ATTR} = {node.attrs.get(COMPLETE_ATTR)!r}: the write was"
+            " interrupted or failed); write it again (write_observation redoes an incomplete group)"
+        )
+    members = set(node.keys())
+    listed = [p for p in str(node.attrs.get(PARTS_ATTR, "rss,cube")).split(",") if p]
+    missing = [p for p in ("rss", "cube", *listed) if p not in members]
+    if missing:
+        raise IncompleteObservationError(f"{where} is marked complete but lacks its part(s) {missing}; write it again")
+    prefix = f"{target}/" if target else ""
+    kw = {"consolidated": False, "chunks": {} if chunks is None else chunks, "zarr_format": 3}
+    try:
+        rss = xr.open_zarr(store, group=f"{prefix}rss", **kw)
+        cube = xr.open_zarr(store, group=f"{prefix}cube", **kw)
+    except Exception as err:
+        raise IncompleteObservationError(f"cannot read the parts of {where}: {err}; write it again") from None
     if "mask" in rss and rss["mask"].dtype != bool and np.issubdtype(rss["mask"].dtype, np.integer):
         rss["mask"] = rss["mask"].astype(bool)
     return Observation(rss=rss, cube=cube)

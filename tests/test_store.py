@@ -1,0 +1,261 @@
+"""Observation products in Zarr v3: round trips, chunk alignment, completion mark, progress."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import dask
+import dask.array as da
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+
+from rifs_xr import Noise, observe, open_cube, open_observation, write_observation
+from rifs_xr.errors import IncompleteObservationError, StoreError, ValidationError
+from rifs_xr.observe import Observation, _json_safe
+from rifs_xr.progress import active_client, compute_with_progress
+from rifs_xr.store import COMPLETE_ATTR, is_complete, output_channel_block
+
+N_CHANNEL, N_PIX = 23, 36
+VELOCITY = np.linspace(-220.0, 220.0, N_CHANNEL)
+
+
+def disc(n_channel: int = N_CHANNEL) -> np.ndarray:
+    """A rotating Gaussian disc LOSVD cube (channel, y, x), float32, with one NaN pixel-channel."""
+    y, x = np.mgrid[:N_PIX, :N_PIX] + 0.5 - N_PIX / 2
+    mass = np.exp(-(x**2 + (y / 0.6) ** 2) / (2 * 6.0**2))
+    v = np.linspace(-220.0, 220.0, n_channel)
+    vlos = 150.0 * np.tanh(x / 4.0)
+    cube = mass[None] * np.exp(-0.5 * ((v[:, None, None] - vlos[None]) / 60.0) ** 2)
+    cube = cube.astype(np.float32)
+    cube[3, 18, 18] = np.nan
+    return cube
+
+
+def make_cube(chunks: int | None = 7, data: np.ndarray | None = None, **kw) -> xr.Dataset:
+    data = disc() if data is None else data
+    cube = open_cube(data, channel=np.linspace(-220.0, 220.0, data.shape[0]), channel_units="km/s",
+                     pixel_scale_kpc=0.25, chunks=chunks, nonfinite="mask", **kw)
+    cube["flux"].attrs["units"] = "Msun"
+    return cube
+
+
+def make_obs(cube: xr.Dataset | None = None) -> Observation:
+    cube = make_cube() if cube is None else cube
+    return observe(cube, design="N19", redshift=0.03, seeing=1.5, noise=Noise(snr=20.0, reference_flux=1.0), seed=3)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    obs = make_obs()
+    path = str(tmp_path_factory.mktemp("store") / "obs.zarr")
+    write_observation(obs, path, progress=False, attrs={"note": "test", "flags": {"a": 1}})
+    return obs, path, Observation(rss=obs.rss.compute(), cube=obs.cube.compute())
+
+
+def test_round_trip_values_attrs_and_chunks(written):
+    obs, path, expected = written
+    back = open_observation(path)
+    assert back.cube.flux.chunks is not None  # lazy
+    for part in ("rss", "cube"):
+        want, got = getattr(expected, part), getattr(back, part).compute()
+        assert set(got.variables) == set(want.variables)
+        for name in want.variables:
+            assert got[name].dtype == want[name].dtype, name
+            np.testing.assert_array_equal(got[name].values, want[name].values, err_msg=f"{part}/{name}")
+        assert got.attrs == _json_safe(want.attrs)
+    assert "mask" in back.rss and back.rss["mask"].dtype == bool and bool(back.rss["mask"].any())
+    # Zarr chunks: (channel block, full y, full x) and (all fibres, channel block), equal to the dask chunks
+    group = zarr.open_group(path, mode="r")
+    n_fibre = back.rss.sizes["fibre"]
+    ny, nx = back.cube.sizes["y"], back.cube.sizes["x"]
+    for name in ("flux", "ivar", "mask"):
+        arr = group[f"cube/{name}"]
+        assert arr.chunks == (7, ny, nx)
+        assert arr.metadata.zarr_format == 3
+        assert len(arr.compressors) >= 1
+        assert back.cube[name].chunks == ((7, 7, 7, 2), (ny,), (nx,))
+    for name in ("flux", "ivar", "mask"):
+        assert group[f"rss/{name}"].chunks == (n_fibre, 7)
+        assert back.rss[name].chunks == ((n_fibre,), (7, 7, 7, 2))
+    assert group.attrs[COMPLETE_ATTR] == 1 and group.attrs["rifs_parts"] == "rss,cube"
+    assert group.attrs["note"] == "test" and group.attrs["rifs_channel_block"] == 7
+    assert group.metadata.consolidated_metadata is None  # written with consolidated=False
+
+
+def test_cf_attributes(written):
+    _, path, _ = written
+    back = open_observation(path)
+    assert back.cube.flux.attrs["units"] == "Msun"
+    assert back.cube.ivar.attrs["long_name"].startswith("inverse variance")
+    assert back.cube.ivar.attrs["units"] == "1 / solMass2"
+    assert "units" not in back.cube.mask.attrs and back.cube.mask.attrs["flag_meanings"] == "NOCOV LOWCOV DONOTUSE"
+    assert back.cube.channel.attrs["units"] == "km s-1"
+    assert back.cube.x.attrs["units"] == "arcsec" and back.rss.x.attrs["units"] == "arcsec"
+
+
+def test_irregular_dask_chunks_are_aligned_before_writing(tmp_path):
+    obs = make_obs()
+    irregular = Observation(rss=obs.rss.chunk({"channel": (5, 9, 3, 6)}), cube=obs.cube.chunk({"channel": (4, 11, 8)}))
+    path = tmp_path / "irregular.zarr"
+    write_observation(irregular, path, progress=False)
+    back = open_observation(path)
+    assert zarr.open_array(str(path / "cube" / "flux"), mode="r").chunks[0] == 11  # the largest block
+    np.testing.assert_array_equal(back.cube.flux.values, obs.cube.flux.values)
+    np.testing.assert_array_equal(back.rss.ivar.values, obs.rss.ivar.values)
+
+
+class Boom(RuntimeError):
+    pass
+
+
+def exploding_cube(bad_block: int) -> xr.Dataset:
+    data = disc()
+
+    def block(block_info=None):
+        start, stop = block_info[None]["array-location"][0]
+        if block_info[None]["chunk-location"][0] == bad_block:
+            raise Boom(f"injected failure in channels {start}:{stop}")
+        return data[start:stop]
+
+    arr = da.map_blocks(block, chunks=((7, 7, 7, 2), (N_PIX,), (N_PIX,)), dtype=np.float32, meta=np.empty((0, 0, 0), np.float32))
+    return make_cube(data=arr)
+
+
+def test_interrupted_write_leaves_a_group_that_is_refused(tmp_path):
+    path = tmp_path / "broken.zarr"
+    with pytest.raises(Boom, match="injected failure"):
+        write_observation(make_obs(exploding_cube(2)), path, progress=False)
+    assert os.path.isdir(path / "cube")  # something was written ...
+    assert not is_complete(path)  # ... but it is not marked complete
+    with pytest.raises(IncompleteObservationError, match="interrupted or failed"):
+        open_observation(path)
+    # an incomplete group is simply redone, without overwrite=True
+    write_observation(make_obs(), path, progress=False)
+    assert is_complete(path)
+    np.testing.assert_array_equal(open_observation(path).cube.flux.values, make_obs().cube.flux.values)
+
+
+def test_interrupt_during_a_later_part_also_leaves_it_incomplete(tmp_path, monkeypatch):
+    import rifs_xr.progress as progress
+
+    def interrupted(*collections, **kw):
+        dask.compute(collections[0])  # the first part is written, then the user presses Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(progress, "compute_with_progress", interrupted)
+    path = tmp_path / "interrupted.zarr"
+    with pytest.raises(KeyboardInterrupt):
+        write_observation(make_obs(), path, progress=False)
+    with pytest.raises(IncompleteObservationError):
+        open_observation(path)
+
+
+def test_complete_observation_needs_overwrite_and_old_parts_go(tmp_path):
+    path = tmp_path / "obs.zarr"
+    truth = xr.Dataset({"sigma": (("y", "x"), np.ones((3, 3)))})
+    write_observation(make_obs(), path, progress=False, extra={"truth": truth})
+    assert open_observation(path).cube.sizes["channel"] == N_CHANNEL
+    with pytest.raises(StoreError, match="overwrite=True"):
+        write_observation(make_obs(), path, progress=False)
+    shorter = make_obs(make_cube(data=disc(11)))
+    write_observation(shorter, path, progress=False, overwrite=True)
+    back = open_observation(path)
+    assert back.cube.sizes["channel"] == 11
+    assert "truth" not in zarr.open_group(str(path), mode="r")  # stale parts of the old write are gone
+
+
+def test_extra_parts_and_groups_in_one_store(tmp_path):
+    store = tmp_path / "survey.zarr"
+    truth = xr.Dataset({"sigma": (("y", "x"), np.arange(9.0).reshape(3, 3))})
+    for name in ("obs/a", "obs/b"):
+        write_observation(make_obs(), store, group=name, progress=False, extra={"truth": truth})
+    assert is_complete(store, "obs/a") and is_complete(store, "obs/b") and not is_complete(store, "obs/c")
+    back = open_observation(store, "obs/b")
+    assert back.rss.sizes["fibre"] == 57
+    np.testing.assert_array_equal(xr.open_zarr(store, group="obs/a/truth", consolidated=False).sigma.values, truth.sigma.values)
+    with pytest.raises(StoreError, match="not an observation group"):
+        open_observation(store, "obs")
+
+
+def test_never_writes_over_something_else(tmp_path):
+    path = tmp_path / "other.zarr"
+    xr.Dataset({"keep": ("k", np.arange(4))}).to_zarr(path, consolidated=False)
+    with pytest.raises(StoreError, match="not an observation group"):
+        write_observation(make_obs(), path, progress=False, overwrite=True)
+    np.testing.assert_array_equal(xr.open_zarr(path, consolidated=False).keep.values, np.arange(4))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"observation": "not an observation"}, "Observation"),
+        ({"compute": False}, "compute=True"),
+        ({"extra": {"cube": xr.Dataset()}}, "extra part names"),
+        ({"extra": {"truth": np.ones(3)}}, "must be an xarray.Dataset"),
+        ({"attrs": ["a"]}, "attrs must be a dict"),
+        ({"compressors": "lz4"}, "compressors must be"),
+        ({"progress": "yes"}, "progress must be"),
+        ({"group": "../up"}, "must not contain"),
+        ({"block_bytes": -5}, "block_bytes"),
+    ],
+)
+def test_bad_arguments_write_nothing(tmp_path, kwargs, match):
+    path = tmp_path / "never.zarr"
+    args = {"observation": make_obs(make_cube(chunks=None)) if "observation" not in kwargs else kwargs.pop("observation")}
+    if "block_bytes" in kwargs:  # the budget matters for in-memory products
+        args["observation"] = Observation(rss=args["observation"].rss.compute(), cube=args["observation"].cube.compute())
+    with pytest.raises(ValidationError, match=match):
+        write_observation(args["observation"], path, **kwargs)
+    assert not path.exists()
+
+
+def test_open_missing_or_foreign_groups(tmp_path):
+    with pytest.raises(StoreError, match="no Zarr group"):
+        open_observation(tmp_path / "missing.zarr")
+    zarr.open_group(str(tmp_path / "plain.zarr"), mode="w").attrs["x"] = 1
+    with pytest.raises(StoreError, match="not an observation"):
+        open_observation(tmp_path / "plain.zarr")
+
+
+def test_in_memory_products_are_chunked_from_the_budget(tmp_path):
+    obs = make_obs()
+    computed = Observation(rss=obs.rss.compute(), cube=obs.cube.compute())
+    ny, nx = computed.cube.sizes["y"], computed.cube.sizes["x"]
+    plane = ny * nx * computed.cube.flux.dtype.itemsize
+    assert output_channel_block(computed.cube, block_bytes=5 * plane) == 5
+    path = tmp_path / "budget.zarr"
+    write_observation(computed, path, progress=False, block_bytes=5 * plane)
+    assert zarr.open_array(str(path / "cube" / "flux"), mode="r").chunks == (5, ny, nx)
+    assert zarr.open_array(str(path / "rss" / "flux"), mode="r").chunks == (57, 5)
+    np.testing.assert_array_equal(open_observation(path).cube.flux.values, computed.cube.flux.values)
+
+
+def test_local_progress_bar_and_log_lines(capsys, caplog):
+    slow = da.ones(8, chunks=1).map_blocks(lambda b: b, dtype=float).sum()
+    with caplog.at_level(logging.INFO, logger="rifs_xr.progress"):
+        (total,) = compute_with_progress(slow, progress=True, minimum_seconds=0, description="summing")
+    assert total == 8
+    assert "100%" in capsys.readouterr().out  # dask's ProgressBar
+    assert any("summing" in r.message and "done" in r.message for r in caplog.records)
+    (quiet,) = compute_with_progress(slow, progress=False)
+    assert quiet == 8 and capsys.readouterr().out == ""
+
+
+def test_distributed_client_is_used_with_progress(tmp_path, capsys, caplog):
+    distributed = pytest.importorskip("distributed")
+    obs = make_obs()
+    expected = obs.cube.flux.values
+    with distributed.Client(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None) as client:
+        assert active_client() is client
+        with dask.config.set(scheduler="threads"):
+            assert active_client() is None  # an explicit scheduler wins, as in dask
+        with caplog.at_level(logging.INFO, logger="rifs_xr.progress"):
+            path = write_observation(obs, tmp_path / "dist.zarr", progress=True)
+        assert any("distributed client" in r.message for r in caplog.records)
+        assert any("2/2 part(s) finished" in r.message for r in caplog.records)
+        back = open_observation(path)
+        np.testing.assert_array_equal(back.cube.flux.values, expected)
+    assert active_client() is None
