@@ -284,6 +284,10 @@ def _bad_channels(block: np.ndarray) -> np.ndarray:
 
 
 def _check_finite_block(block: np.ndarray, name: str, block_info=None) -> np.ndarray:
+    # fast path: a finite sum means every value is finite (no temporary boolean array);
+    # an overflowing sum of finite values falls through to the exact check
+    if np.isfinite(np.sum(block)):
+        return block
     if not np.all(np.isfinite(block)):
         where = ""
         if block_info is not None and 0 in block_info:
