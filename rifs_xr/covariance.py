@@ -340,6 +340,18 @@ def correlation_from_table(table: xr.Dataset, band: str | int) -> sp.csr_matrix:
     -------
     scipy.sparse.csr_matrix, shape (ny * nx, ny * nx)
         In this package's row-major (y, x) spaxel order.
+
+    Examples
+    --------
+    >>> import numpy as np, xarray as xr
+    >>> rss = xr.Dataset({"flux": (("fibre", "channel"), np.ones((2, 1))),
+    ...                   "ivar": (("fibre", "channel"), np.ones((2, 1)))},
+    ...                  coords={"x": ("fibre", [0.0, 1.0]), "y": ("fibre", [0.0, 0.0]),
+    ...                          "core_diameter": ("fibre", [2.0, 2.0]), "channel": [5000.0]})
+    >>> table = correlation_matrices(rss, channels=[0], grid=(12, 12))
+    >>> rho = correlation_from_table(table, 0)
+    >>> rho.shape, bool(np.allclose(rho.diagonal()[rho.diagonal() != 0], 1.0))
+    ((144, 144), True)
     """
     names = [str(b) for b in table["band"].values]
     if isinstance(band, str):

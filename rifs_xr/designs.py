@@ -283,6 +283,11 @@ class Exposure:
     rotation_deg:
         Rotation of the bundle about the field centre (deg, counter-clockwise),
         applied before the offset.
+
+    Examples
+    --------
+    >>> Exposure(dx_arcsec=0.5, dy_arcsec=-0.2).rotation_deg
+    0.0
     """
 
     dx_arcsec: float = 0.0
@@ -397,6 +402,14 @@ class IFUDesign:
         :meth:`positions` (0: exact positions, no random draws).
     survey:
         ``"manga"``, ``"sami"`` or None for a user design.
+
+    Examples
+    --------
+    >>> design = IFUDesign.manga("N19")
+    >>> design.n_bundle_fibres, design.n_exposures, design.fibres().sizes["fibre"]
+    (19, 3, 57)
+    >>> IFUDesign.from_positions([0.0, 2.0], [0.0, 0.0], core_diameter_arcsec=1.6).n_fibres
+    2
     """
 
     name: str

@@ -93,6 +93,15 @@ class FibreOperator:
         ``"exact"`` or ``"subsample"``.
     seeing_fused : bool
         Whether the PSF is folded into ``matrix``.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> fibres = xr.Dataset({"x": ("fibre", [0.0]), "y": ("fibre", [0.0]), "core_diameter": ("fibre", [2.0])})
+    >>> op = fibre_operator(fibres, shape=(16, 16), pixel_scale_arcsec=0.5)
+    >>> op.apply(np.ones((2, 16, 16))).round(6)  # pi (1")^2 / (0.5")^2 pixels of unit value
+    array([[12.566371],
+           [12.566371]])
     """
 
     matrix: sp.csr_matrix

@@ -107,6 +107,14 @@ class Observation:
         ``flux (fibre, channel)`` (+ ``ivar``), fibre coordinates in arcsec.
     cube : xarray.Dataset
         ``flux``, ``ivar``, ``mask`` with dims ``(channel, y, x)``, spaxels in arcsec.
+
+    Examples
+    --------
+    >>> from rifs_xr.synthetic import exponential_disc
+    >>> obs = observe(exponential_disc(n_pixels=40, galaxy_id="doc").to_dataset(),
+    ...               design="N7", redshift=0.03, seeing=1.5)
+    >>> sorted(obs.cube.data_vars), obs.attrs["design_name"]
+    (['flux', 'ivar', 'mask'], 'N7')
     """
 
     rss: xr.Dataset
