@@ -19,7 +19,8 @@ test: venv
 	$(PY) -m pytest -q
 
 demo: venv
-	$(PY) pipelines/demo.py
+	$(PY) pipelines/demo.py --out demo_output
+	$(VENV)/bin/rifs survey --demo --out demo_output/demo.zarr --png-dir demo_output/survey_png
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -33,6 +33,7 @@ from .manga_io import read_manga_rss, to_manga_fits, to_manga_rss_fits  # noqa: 
 from .spectra import Template, read_template, synthesis_operator, synthesize_rss, synthesize_spectra  # noqa: E402
 from . import accessor as _accessor  # noqa: E402,F401  (registers ds.rifs)
 from . import synthetic  # noqa: E402
+from .survey import open_catalogue, plan_survey, run_survey  # noqa: E402
 
 __all__ = [
     "__version__",
@@ -79,4 +80,7 @@ __all__ = [
     "synthesize_spectra",
     "synthesize_rss",
     "synthetic",
+    "plan_survey",
+    "run_survey",
+    "open_catalogue",
 ]

@@ -1,10 +1,13 @@
-"""Survey planning: which galaxy is observed how.
+"""Survey emulation: planning (which galaxy is observed how), running, storing and browsing.
 
 A survey plan has one row per observation (galaxy x sightline x sample) with
 the redshift, seeing, IFU design, bundle rotation and seed of that
 observation, drawn from the survey's real distributions (Bottrell & Hani
 2022, §4.2).  See :mod:`rifs_xr.survey.plan` for the tables and the rules and
 :mod:`rifs_xr.survey.distributions` for the distributions and their sources.
+:func:`run_survey` (:mod:`rifs_xr.survey.run`) observes a plan on a
+dask.distributed cluster into one resumable Zarr store, browsed with
+:func:`open_catalogue` (:mod:`rifs_xr.survey.catalogue`).
 
 Examples
 --------
@@ -51,6 +54,35 @@ from .plan import (
     plan_to_records,
     plan_to_table,
 )
+from .catalogue import (
+    PRODUCT_COLUMNS,
+    STATUSES,
+    Catalogue,
+    Problem,
+    VerifyReport,
+    chunk_manifest,
+    is_survey_store,
+    obs_group,
+    open_catalogue,
+    plot_observation,
+    read_plan,
+    rebuild_catalogue,
+    row_fingerprint,
+    verify_observation,
+    verify_survey,
+)
+from .run import (
+    ObservingOptions,
+    SurveyProgress,
+    SurveyResult,
+    DEMO_SEED,
+    check_store,
+    demo_survey,
+    load_source,
+    observe_row,
+    rotate_cube,
+    run_survey,
+)
 
 __all__ = [
     # distributions
@@ -86,4 +118,31 @@ __all__ = [
     "plan_from_records",
     "plan_to_table",
     "plan_fingerprint",
+    # running
+    "ObservingOptions",
+    "SurveyProgress",
+    "SurveyResult",
+    "run_survey",
+    "check_store",
+    "demo_survey",
+    "DEMO_SEED",
+    "observe_row",
+    "rotate_cube",
+    "load_source",
+    # store and catalogue
+    "PRODUCT_COLUMNS",
+    "STATUSES",
+    "Catalogue",
+    "Problem",
+    "VerifyReport",
+    "obs_group",
+    "row_fingerprint",
+    "chunk_manifest",
+    "is_survey_store",
+    "read_plan",
+    "rebuild_catalogue",
+    "open_catalogue",
+    "verify_survey",
+    "verify_observation",
+    "plot_observation",
 ]
