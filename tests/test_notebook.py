@@ -19,4 +19,4 @@ def test_tutorial_notebook_runs(tmp_path):
     errors = [out for cell in nb.cells if cell.cell_type == "code" for out in cell.get("outputs", []) if out.output_type == "error"]
     assert not errors
     images = [out for cell in nb.cells if cell.cell_type == "code" for out in cell.get("outputs", []) if "image/png" in out.get("data", {})]
-    assert len(images) >= 7
+    assert len(images) >= 8
