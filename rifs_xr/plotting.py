@@ -63,6 +63,15 @@ def plot_designs_over_map(
     Returns
     -------
     matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> from rifs_xr import IFUDesign, moments
+    >>> from rifs_xr.synthetic import exponential_disc
+    >>> maps = moments(exponential_disc(n_pixels=40, galaxy_id="doc").to_dataset()).compute()
+    >>> fig = plot_designs_over_map(maps, [IFUDesign.manga("N19")], kpc_per_arcsec=0.62)
+    >>> len(fig.axes) >= 1
+    True
     """
     import matplotlib.pyplot as plt
 
@@ -109,6 +118,17 @@ def plot_moment_comparison(
     Returns
     -------
     matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> from rifs_xr import moments, observe
+    >>> from rifs_xr.synthetic import exponential_disc
+    >>> cube = exponential_disc(n_pixels=40, galaxy_id="doc").to_dataset()
+    >>> obs = observe(cube, design="N19", redshift=0.03, seeing=1.5)
+    >>> fig = plot_moment_comparison(moments(cube).compute(), obs.moments().compute(), kpc_per_arcsec=0.62,
+    ...                              footprint_diameter_arcsec=12.5)
+    >>> len(fig.axes)  # 6 panels and their colour bars
+    12
     """
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle

@@ -223,7 +223,14 @@ def record_chunk_manifest(store: Any, group: str = "") -> dict[str, int]:
 
 
 def is_survey_store(store: Any) -> bool:
-    """Whether ``store`` is a survey store written by :func:`~rifs_xr.survey.run.run_survey`."""
+    """Whether ``store`` is a survey store written by :func:`~rifs_xr.survey.run.run_survey`.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> is_survey_store(tempfile.mkdtemp())
+    False
+    """
     attrs = _node_attrs(_path(store), "")
     return bool(attrs) and attrs.get("rifs_product") == SURVEY_PRODUCT
 
@@ -292,6 +299,14 @@ def read_plan(store: Any) -> pd.DataFrame:
     ------
     StoreError
         If ``store`` is not a survey store.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> read_plan(tempfile.mkdtemp())  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    rifs_xr.errors.StoreError: ...
     """
     path = _require_survey_store(store)
     table, attrs = read_table(path, PLAN_GROUP)
@@ -800,7 +815,13 @@ def plot_observation(observation: Any, truth: xr.Dataset, *, kpc_per_arcsec: flo
 
 @dataclass(frozen=True, kw_only=True)
 class Problem:
-    """One thing wrong with one observation: which (``obs_id``), where (``array``, or None) and what."""
+    """One thing wrong with one observation: which (``obs_id``), where (``array``, or None) and what.
+
+    Examples
+    --------
+    >>> str(Problem(obs_id="g1-s0-primary", array="cube/flux", message="chunk 3 is missing"))
+    'g1-s0-primary [cube/flux]: chunk 3 is missing'
+    """
 
     obs_id: str
     array: str | None
@@ -813,7 +834,14 @@ class Problem:
 
 @dataclass(frozen=True, kw_only=True)
 class VerifyReport:
-    """Outcome of :func:`verify_survey`: observations checked, complete and readable, and the problems."""
+    """Outcome of :func:`verify_survey`: observations checked, complete and readable, and the problems.
+
+    Examples
+    --------
+    >>> report = VerifyReport(store="s.zarr", n_checked=2, n_ok=2, n_arrays_read=12, problems=())
+    >>> report.ok, str(report)
+    (True, 'OK: 2 of 2 observations complete and readable (12 arrays read in full) in s.zarr')
+    """
 
     store: str
     n_checked: int

@@ -122,6 +122,12 @@ class Distribution:
     """Base class: a 1-D distribution given by its quantile function.
 
     Subclasses implement :meth:`ppf` and :meth:`describe`.
+
+    Examples
+    --------
+    >>> dist = UniformDistribution(low=1.0, high=2.0)
+    >>> isinstance(dist, Distribution), bool(np.all((dist.sample(5, seed=1) >= 1) & (dist.sample(5, seed=1) < 2)))
+    (True, True)
     """
 
     #: Units of the values (e.g. ``"arcsec"``; ``""`` for redshift).

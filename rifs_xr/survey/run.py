@@ -39,6 +39,12 @@ How it runs
   other one, so an interrupted or damaged survey is completed by running it
   again, never duplicated.  A different plan is refused (:class:`StoreError`)
   unless ``overwrite=True``.
+* **Locking.**  A run holds ``<store>/.rifs.lock`` (created atomically:
+  pid, host, start time) from its first write to its end; a second run on
+  the same store is refused (:class:`StoreError`), and a lock whose process
+  is gone (same host, pid not alive) is stale and taken over.  Every
+  observation group counts its writes in ``rifs_attempts`` (kept across
+  reruns).
 * **Progress.**  Completed / failed / remaining, rate (observations per
   minute) and ETA, printed to stderr or handed to a callback.
 
@@ -111,6 +117,11 @@ _log = logging.getLogger(__name__)
 #: Seed of the demo survey's galaxies and plan (8 galaxies: 3 discs, 3 pairs, 2 spheroids; every design
 #: from N19 to N127 assigned at least 7 times in the 64 observations).
 DEMO_SEED = 0
+#: Group attribute: how many times the observation's group was (started to be) written, over all runs of the
+#: store (a rerun after a crash adds one; a skipped complete group keeps its count).
+ATTEMPTS_ATTR = "rifs_attempts"
+#: Lock file of a survey store while a run writes it (pid, host, start time; JSON).
+LOCK_FILE = ".rifs.lock"
 _DESIGN_ORDER = {"N127": 0, "N91": 1, "SAMI": 2, "N61": 3, "N37": 4, "N19": 5, "N7": 6}
 
 
@@ -423,6 +434,13 @@ def _row_attrs(row: dict[str, Any], fingerprint: str, obs: Any, options: Observi
     }
 
 
+def _attempts(attrs: Mapping[str, Any] | None) -> int:
+    try:
+        return max(int((attrs or {}).get(ATTEMPTS_ATTR, 0)), 0)
+    except (TypeError, ValueError):
+        return 0
+
+
 def _observe_task(row: dict[str, Any], store: str, options: ObservingOptions) -> dict[str, Any]:
     """Observe one plan row and write its group (runs on a worker, or locally)."""
     import dask
@@ -431,16 +449,20 @@ def _observe_task(row: dict[str, Any], store: str, options: ObservingOptions) ->
     obs_id = row["obs_id"]
     group = obs_group(obs_id)
     fingerprint = row_fingerprint(row)
-    status, _ = _status(store, obs_id, _node_attrs(store, group), fingerprint, check_chunks=True)
+    previous = _node_attrs(store, group)
+    status, _ = _status(store, obs_id, previous, fingerprint, check_chunks=True)
     if status == "complete":  # e.g. a rerun of a task whose worker died after writing
         return {"obs_id": obs_id, "status": "skipped", "elapsed_s": time.perf_counter() - t0}
+    attempts = _attempts(previous) + 1  # writes of this group so far, this one included (kept across reruns)
     with dask.config.set(scheduler="synchronous"):
         cube = load_source(store, row["source"], chunks=options.chunks)
         obs, truth = observe_row(row, cube, options)
-        zarr.open_group(store, path=group, mode="w", zarr_format=3)  # clear leftovers of any earlier attempt
+        # clear leftovers of any earlier attempt; the attempt counter is the new group's first attribute
+        zarr.open_group(store, path=group, mode="w", zarr_format=3, attributes={ATTEMPTS_ATTR: attempts})
         write_observation(
             obs, store, group=group, overwrite=True, extra=None if truth is None else {"truth": truth},
-            attrs=_row_attrs(row, fingerprint, obs, options, time.perf_counter() - t0), progress=False,
+            attrs={**_row_attrs(row, fingerprint, obs, options, time.perf_counter() - t0), ATTEMPTS_ATTR: attempts},
+            progress=False,
         )
     record_chunk_manifest(store, group)  # the group counts as complete from here on
     return {"obs_id": obs_id, "status": "written", "elapsed_s": time.perf_counter() - t0}
@@ -576,6 +598,16 @@ class SurveyResult:
         Observations written per minute of ``observe_s``.
     n_workers : int
         Workers of the cluster (1 for a synchronous run, 0 when there was nothing to observe).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> galaxies, plan = demo_survey(n_galaxies=1, sightlines=1, samples=("primary",), n_pixels=24,
+    ...                              vlim_kms=200, delv_kms=20)
+    >>> result = run_survey(plan, tempfile.mkdtemp() + "/s.zarr", galaxies=galaxies, client="synchronous",
+    ...                     progress=False)
+    >>> result.ok, result.n_written
+    (True, 1)
     catalogue : Catalogue
         The rebuilt catalogue.
     """
@@ -827,9 +859,91 @@ def _quiet_zarr():
     return ctx
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    except OSError:
+        return False
+    return True
+
+
+def _acquire_lock(path: str) -> str:
+    """Take the store's lock file ``<store>/.rifs.lock`` (atomic create); return its token.
+
+    A lock held by a live process raises :class:`StoreError`; one left by a
+    process that is gone (same host, pid not alive) is stale and taken over.
+    A lock of another host is honoured until removed by hand.
+    """
+    import socket
+
+    os.makedirs(path, exist_ok=True)
+    lock = os.path.join(path, LOCK_FILE)
+    host = socket.gethostname()
+    token = uuid.uuid4().hex
+    body = json.dumps({"pid": os.getpid(), "host": host, "start_unix": time.time(),
+                       "start": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "token": token}).encode()
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                with open(lock, encoding="utf-8") as fh:
+                    held = json.load(fh)
+                pid, other = int(held.get("pid", -1)), str(held.get("host", "?"))
+            except (OSError, ValueError, TypeError):  # unreadable or half-written: check its age
+                try:
+                    age = time.time() - os.path.getmtime(lock)
+                except OSError:
+                    continue  # it went away: try again
+                if age < 10.0:
+                    raise StoreError(f"store {path!r} is being locked by another process (lock file {lock});"
+                                     " wait for it or remove the lock if that process is gone") from None
+                held, pid, other = {}, -1, host
+            if other == host and (pid <= 0 or not _pid_alive(pid)):
+                _log.warning("taking over the stale lock of %s (pid %s on %s is gone)", path, pid, other)
+                try:
+                    os.remove(lock)
+                except FileNotFoundError:
+                    pass
+                continue
+            raise StoreError(
+                f"store {path!r} is being written by pid {pid} on host {other} since {held.get('start', '?')};"
+                f" wait for it or remove the lock ({lock}) if that process is gone"
+            ) from None
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(body)
+        return token
+    raise StoreError(f"cannot take the lock {lock} of store {path!r}; remove it if no run is writing the store")
+
+
+def _release_lock(path: str, token: str) -> None:
+    lock = os.path.join(path, LOCK_FILE)
+    try:
+        with open(lock, encoding="utf-8") as fh:
+            mine = json.load(fh).get("token") == token
+    except (OSError, ValueError):
+        return
+    if mine:
+        try:
+            os.remove(lock)
+        except OSError:
+            pass
+
+
 def _init_store(path: str, plan: pd.DataFrame, mode: str, options: ObservingOptions) -> None:
-    if mode == "overwrite":
-        shutil.rmtree(path)
+    if mode == "overwrite":  # everything but this run's lock
+        for name in os.listdir(path):
+            if name == LOCK_FILE:
+                continue
+            full = os.path.join(path, name)
+            if os.path.isdir(full) and not os.path.islink(full):
+                shutil.rmtree(full)
+            else:
+                os.remove(full)
     attrs = {
         "rifs_options": _options_json(options),
         "rifs_product": SURVEY_PRODUCT,
@@ -840,7 +954,7 @@ def _init_store(path: str, plan: pd.DataFrame, mode: str, options: ObservingOpti
         "rifs_xr_version": __version__,
     }
     if mode in ("new", "overwrite"):
-        root = zarr.open_group(path, mode="w", zarr_format=3)
+        root = zarr.open_group(path, mode="a", zarr_format=3)  # the directory holds only the lock now
         root.attrs.update({**attrs, "rifs_created_unix": time.time()})
         write_table(path, PLAN_GROUP, plan, {"rifs_plan_attrs": json.dumps(plan.attrs, default=str)})
         zarr.open_group(path, path=OBS_GROUP, mode="a", zarr_format=3)
@@ -1099,7 +1213,8 @@ def run_survey(
         be found -- before anything is written.
     StoreError
         The store holds another plan (or other inputs), or is not a survey
-        store -- before anything is written.
+        store -- before anything is written; or another live run holds the
+        store's lock (``<store>/.rifs.lock``).
 
     Notes
     -----
@@ -1138,6 +1253,23 @@ def run_survey(
     digests = _check_sources(path, plan, inputs, mode)
 
     # ---- nothing has been written before this line ----
+    created = not os.path.lexists(path)
+    try:
+        lock = _acquire_lock(path)
+    except BaseException:
+        if created and os.path.isdir(path) and not os.listdir(path):
+            os.rmdir(path)
+        raise
+    try:
+        return _run_locked(plan, path, mode, options, inputs, digests, client, n_workers, threads_per_worker,
+                           processes, memory_limit, retries, reporter, consolidate, t_start)
+    finally:
+        _release_lock(path, lock)
+
+
+def _run_locked(plan: pd.DataFrame, path: str, mode: str, options: ObservingOptions, inputs: Any, digests: Any,
+                client: Any, n_workers: int, threads_per_worker: int, processes: bool, memory_limit: Any,
+                retries: int, reporter: _Progress, consolidate: bool, t_start: float) -> SurveyResult:
     _init_store(path, plan, mode, options)
     _write_inputs(path, inputs, digests)
     rows = plan_to_records(plan)
