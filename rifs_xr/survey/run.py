@@ -598,6 +598,8 @@ class SurveyResult:
         Observations written per minute of ``observe_s``.
     n_workers : int
         Workers of the cluster (1 for a synchronous run, 0 when there was nothing to observe).
+    catalogue : Catalogue
+        The rebuilt catalogue.
 
     Examples
     --------
@@ -608,8 +610,6 @@ class SurveyResult:
     ...                     progress=False)
     >>> result.ok, result.n_written
     (True, 1)
-    catalogue : Catalogue
-        The rebuilt catalogue.
     """
 
     store: str
@@ -732,6 +732,9 @@ def check_store(store: Any, plan: pd.DataFrame, *, options: ObservingOptions | N
         return "new"
     if not os.path.isdir(path):
         raise StoreError(f"{path!r} exists and is not a directory; give a new path or a survey store")
+    busy = _live_lock(path)
+    if busy is not None:  # being written right now: its state says nothing yet
+        raise StoreError(busy)
     if not os.listdir(path):
         return "new"
     attrs = _node_attrs(path, "")
@@ -871,6 +874,27 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def _lock_message(path: str, held: Mapping[str, Any]) -> str:
+    lock = os.path.join(path, LOCK_FILE)
+    return (f"store {path!r} is being written by pid {held.get('pid', '?')} on host {held.get('host', '?')} since"
+            f" {held.get('start', '?')}; wait for it or remove the lock ({lock}) if that process is gone")
+
+
+def _live_lock(path: str) -> str | None:
+    """The refusal message if a live process (or another host) holds the store's lock, else None."""
+    import socket
+
+    try:
+        with open(os.path.join(path, LOCK_FILE), encoding="utf-8") as fh:
+            held = json.load(fh)
+        pid, host = int(held.get("pid", -1)), str(held.get("host", "?"))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return None  # no lock (or a half-written one: _acquire_lock decides)
+    if host == socket.gethostname() and (pid <= 0 or not _pid_alive(pid)):
+        return None  # stale
+    return _lock_message(path, held)
+
+
 def _acquire_lock(path: str) -> str:
     """Take the store's lock file ``<store>/.rifs.lock`` (atomic create); return its token.
 
@@ -910,10 +934,7 @@ def _acquire_lock(path: str) -> str:
                 except FileNotFoundError:
                     pass
                 continue
-            raise StoreError(
-                f"store {path!r} is being written by pid {pid} on host {other} since {held.get('start', '?')};"
-                f" wait for it or remove the lock ({lock}) if that process is gone"
-            ) from None
+            raise StoreError(_lock_message(path, held)) from None
         with os.fdopen(fd, "wb") as fh:
             fh.write(body)
         return token
