@@ -54,6 +54,8 @@ def derive_seeds(seed: Any, n: int = 2) -> list[int]:
         seed = int(seed.integers(2**63))
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer, np.random.SeedSequence)):
         raise ValidationError(f"seed must be an int, a numpy Generator or None, got {seed!r}")
+    if not isinstance(seed, np.random.SeedSequence) and int(seed) < 0:
+        raise ValidationError(f"seed must be a non-negative int, a numpy Generator or None, got {seed!r}")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
     return [int(child.generate_state(1, dtype=np.uint64)[0] >> 1) for child in seq.spawn(n)]
 
@@ -319,6 +321,11 @@ def observe(
     >>> obs.rss.sizes["fibre"], obs.cube.flux.dims
     (57, ('channel', 'y', 'x'))
     """
+    if not isinstance(cube, xr.Dataset):
+        raise ValidationError(
+            f"cube must be an xarray.Dataset from rifs_xr.open_cube, got {type(cube).__name__}; open it with"
+            " rifs_xr.open_cube(...) first"
+        )
     design = as_design(design)
     placement = Placement(redshift=redshift, cosmology=cosmology)
     psf = as_seeing(seeing)

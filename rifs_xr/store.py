@@ -43,7 +43,7 @@ import xarray as xr
 import zarr
 
 from ._dask import channel_block_size
-from .errors import IncompleteObservationError, StoreError, ValidationError
+from .errors import IncompleteObservationError, RifsError, StoreError, ValidationError
 
 __all__ = [
     "write_observation",
@@ -304,6 +304,17 @@ def _clear_target(store: str, target: str, overwrite: bool) -> Any:
     return node
 
 
+def _raised_in_zarr(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised inside zarr or numcodecs (reading or decoding a stored chunk)."""
+    import traceback
+
+    for frame, _ in traceback.walk_tb(exc.__traceback__):
+        name = frame.f_globals.get("__name__", "")
+        if name.split(".")[0] in ("zarr", "numcodecs"):
+            return True
+    return False
+
+
 def write_observation(
     observation: Any,
     path: Any,
@@ -411,7 +422,17 @@ def write_observation(
         if dask.is_dask_collection(delayed):
             pending.append(delayed)
     if pending:
-        compute_with_progress(*pending, progress=progress, description=f"writing {_group_path(store, target or None)}")
+        where = _group_path(store, target or None)
+        try:
+            compute_with_progress(*pending, progress=progress, description=f"writing {where}")
+        except RuntimeError as exc:  # a codec error of a corrupt or truncated chunk (e.g. Zstd) is a RuntimeError
+            if isinstance(exc, RifsError) or not _raised_in_zarr(exc):
+                raise
+            raise StoreError(
+                f"reading Zarr data failed while writing {where}: {type(exc).__name__}: {exc}; a chunk of the"
+                f" input cube's Zarr store is probably corrupt or truncated (write the input again). {where} is left"
+                " incomplete"
+            ) from exc
     node = zarr.open_group(store, path=target, mode="a")
     final = {**dict(attrs or {}), "rifs_channel_block": int(block), "rifs_written_unix": time.time()}
     node.attrs.update(_json_safe(final))

@@ -8,6 +8,7 @@ directory::
     <store>/inputs/<source>/   input cubes handed over in memory (synthetic galaxies), written once
     <store>/obs/<obs_id>/      one observation: rss/, cube/, truth/ (ideal moments of the input)
     <store>/catalogue/         the catalogue table, rebuilt from the obs/ groups after every run
+    <store>/.rifs.lock         while a run writes the store: its pid, host and start time
 
 An observation group counts as **complete** only when it carries the
 completion mark of :mod:`rifs_xr.store` *and* a chunk manifest
@@ -16,7 +17,9 @@ mark) *and* the fingerprint of its plan row equals that of the store's plan.
 Otherwise its status is ``"incomplete"`` (interrupted write), ``"failed"``
 (the task failed after its retries; ``error`` says why), ``"stale"`` (made
 from another plan row), ``"corrupt"`` (a chunk listed in the manifest is
-gone; only with ``check_chunks=True``) or ``"missing"`` (no group).
+gone, or the chunk files of an array changed size against the byte totals
+recorded with the manifest in ``rifs_chunk_bytes``, e.g. a truncated chunk;
+only with ``check_chunks=True``) or ``"missing"`` (no group).
 
 The catalogue is always derived from the groups (:func:`rebuild_catalogue`),
 never edited in place, so it cannot disagree with them.  Scans read the
@@ -92,6 +95,9 @@ STATUSES = ("complete", "incomplete", "failed", "stale", "corrupt", "missing")
 ROW_ATTR = "rifs_row"
 ROW_FINGERPRINT_ATTR = "rifs_row_fingerprint"
 CHUNKS_ATTR = "rifs_chunks"
+#: Group attribute: total bytes of the chunk files of every array (JSON), recorded with the manifest;
+#: a rerun redoes a group whose chunks changed size (e.g. a truncated chunk file).
+CHUNK_BYTES_ATTR = "rifs_chunk_bytes"
 ERROR_ATTR = "rifs_error"
 _INT_PRODUCT = ("n_fibres", "n_exposures", "n_channel", "cube_ny", "cube_nx")
 _UNITS = {**PLAN_UNITS, "spaxel_arcsec": "arcsec"}
@@ -188,9 +194,15 @@ def chunk_manifest(store: Any, group: str) -> dict[str, int]:
     >>> chunk_manifest(d, "g")
     {'x/a': 2}
     """
+    return _chunk_files(store, group)[0]
+
+
+def _chunk_files(store: Any, group: str) -> tuple[dict[str, int], dict[str, int]]:
+    """({array: number of chunk files}, {array: total bytes of its chunk files}) below ``group``."""
     root = _path(store)
     base = os.path.join(root, *[p for p in group.split("/") if p])
     counts: dict[str, int] = {}
+    sizes: dict[str, int] = {}
     for dirpath, _dirs, files in os.walk(base):
         rel_dir = os.path.relpath(dirpath, base).replace(os.sep, "/")
         for name in files:
@@ -198,8 +210,13 @@ def chunk_manifest(store: Any, group: str) -> dict[str, int]:
                 continue
             match = _CHUNK_KEY.match(name if rel_dir == "." else f"{rel_dir}/{name}")
             if match is not None:
-                counts[match.group(1)] = counts.get(match.group(1), 0) + 1
-    return dict(sorted(counts.items()))
+                array = match.group(1)
+                counts[array] = counts.get(array, 0) + 1
+                try:
+                    sizes[array] = sizes.get(array, 0) + os.path.getsize(os.path.join(dirpath, name))
+                except OSError:  # vanished meanwhile
+                    pass
+    return dict(sorted(counts.items())), dict(sorted(sizes.items()))
 
 
 def record_chunk_manifest(store: Any, group: str = "") -> dict[str, int]:
@@ -216,9 +233,10 @@ def record_chunk_manifest(store: Any, group: str = "") -> dict[str, int]:
     import zarr
 
     path = _path(store)
-    manifest = chunk_manifest(path, group)
+    manifest, sizes = _chunk_files(path, group)
     node = zarr.open_group(path, path=group, mode="r+", use_consolidated=False)
-    node.attrs[CHUNKS_ATTR] = json.dumps(manifest)
+    node.attrs[CHUNK_BYTES_ATTR] = json.dumps(sizes)
+    node.attrs[CHUNKS_ATTR] = json.dumps(manifest)  # last: the group counts as complete from here on
     return manifest
 
 
@@ -341,10 +359,19 @@ def _status(store: str, obs_id: str, attrs: dict | None, expected_fp: str | None
     if expected_fp is not None and attrs.get(ROW_FINGERPRINT_ATTR) != expected_fp:
         return "stale", "written from another plan row"
     if check_chunks:
-        missing = _missing_chunks(store, obs_group(obs_id), json.loads(manifest))
+        counts, sizes = _chunk_files(store, obs_group(obs_id))
+        expected = json.loads(manifest)
+        missing = {a: (counts.get(a, 0), int(n)) for a, n in expected.items() if counts.get(a, 0) < int(n)}
         if missing:
             text = ", ".join(f"{a} ({f} of {n} chunks)" for a, (f, n) in missing.items())
             return "corrupt", f"missing chunks: {text}"
+        recorded = attrs.get(CHUNK_BYTES_ATTR)  # absent in groups written before it was recorded
+        if recorded:
+            changed = {a: (sizes.get(a, 0), int(n)) for a, n in json.loads(recorded).items()
+                       if sizes.get(a, 0) != int(n)}
+            if changed:
+                text = ", ".join(f"{a} ({f} bytes, {n} written)" for a, (f, n) in changed.items())
+                return "corrupt", f"chunk files changed size: {text}"
     return "complete", ""
 
 

@@ -44,7 +44,9 @@ How it runs
   the same store is refused (:class:`StoreError`), and a lock whose process
   is gone (same host, pid not alive) is stale and taken over.  Every
   observation group counts its writes in ``rifs_attempts`` (kept across
-  reruns).
+  reruns); a rerun observes the never-tried observations first, so one
+  interrupted write after another never hits the same observation twice in
+  a row while others remain.
 * **Progress.**  Completed / failed / remaining, rate (observations per
   minute) and ETA, printed to stderr or handed to a callback.
 
@@ -735,7 +737,7 @@ def check_store(store: Any, plan: pd.DataFrame, *, options: ObservingOptions | N
     busy = _live_lock(path)
     if busy is not None:  # being written right now: its state says nothing yet
         raise StoreError(busy)
-    if not os.listdir(path):
+    if not [name for name in os.listdir(path) if name != LOCK_FILE]:  # empty, or a stale lock only
         return "new"
     attrs = _node_attrs(path, "")
     if attrs is None:
@@ -1295,12 +1297,16 @@ def _run_locked(plan: pd.DataFrame, path: str, mode: str, options: ObservingOpti
     _write_inputs(path, inputs, digests)
     rows = plan_to_records(plan)
     todo = []
+    tried = {}
     for row in rows:
-        status, _ = _status(path, row["obs_id"], _node_attrs(path, obs_group(row["obs_id"])),
-                            row_fingerprint(row), check_chunks=True)
+        attrs = _node_attrs(path, obs_group(row["obs_id"]))
+        status, _ = _status(path, row["obs_id"], attrs, row_fingerprint(row), check_chunks=True)
         if status != "complete":
             todo.append(row)
-    todo.sort(key=lambda r: _DESIGN_ORDER.get(str(r["design"]), 9))  # biggest bundles first: shorter tail
+            tried[row["obs_id"]] = _attempts(attrs)
+    # never-tried observations first (one interrupted again and again does not hold the others back), then the
+    # biggest bundles first (a shorter tail)
+    todo.sort(key=lambda r: (tried[r["obs_id"]], _DESIGN_ORDER.get(str(r["design"]), 9)))
     reporter.skipped = len(rows) - len(todo)
     reporter.note(f"{len(rows)} observations planned, {reporter.skipped} already complete, {len(todo)} to observe"
                   f" -> {path}")
