@@ -145,7 +145,8 @@ def test_three_worker_kills_in_48_observations(survey48, reference48, tmp_path):
     table = open_catalogue(store).table
     assert len(table) == N_OBS and table["obs_id"].is_unique and (table["status"] == "complete").all()
     assert_same_products(reference48, store, plan["obs_id"])
-    assert max(_attempts(store).values()) <= 2
+    # a worker kill can land on the same observation's retry: at most one extra write per kill
+    assert max(_attempts(store).values()) <= 1 + len(killed)
     assert verify_survey(store).ok
     print(f"\n[worker kills] {len(killed)} kills; {result.n_written} written + {result.n_skipped} skipped;"
           f" writes per observation: max {max(_attempts(store).values())}; {result.elapsed_s:.1f} s")
