@@ -41,6 +41,7 @@ from rifs_xr.survey import (
     verify_survey,
 )
 from rifs_xr.synthetic import galaxy_sample
+from survey_helpers import _obs_groups, assert_same_products
 
 N_OBS = 12
 
@@ -68,28 +69,6 @@ def client():
         with Client(cluster, set_as_default=False) as c:
             yield c
 
-
-def _arrays(store: str, obs_id: str) -> dict[str, np.ndarray]:
-    out = {}
-    for part in ("rss", "cube", "truth"):
-        group = zarr.open_group(store, path=f"obs/{obs_id}/{part}", mode="r", use_consolidated=False)
-        for name, arr in group.arrays():
-            out[f"{part}/{name}"] = arr[...]
-    return out
-
-
-def assert_same_products(store_a: str, store_b: str, obs_ids) -> None:
-    for obs_id in obs_ids:
-        a, b = _arrays(store_a, obs_id), _arrays(store_b, obs_id)
-        assert a.keys() == b.keys(), obs_id
-        for key in a:
-            assert a[key].dtype == b[key].dtype, (obs_id, key)
-            assert np.array_equal(a[key], b[key], equal_nan=True), f"{obs_id} {key} differs"
-
-
-def _obs_groups(store: str) -> list[str]:
-    base = os.path.join(store, "obs")
-    return sorted(n for n in os.listdir(base) if os.path.isfile(os.path.join(base, n, "zarr.json")))
 
 
 # ----------------------------------------------------------------------------
