@@ -3,7 +3,8 @@
 Every stage of the chain is a numpy/scipy kernel applied to channel blocks
 (spatial axes whole) or, for spectral work, to fibre/spaxel blocks with the
 whole channel axis.  This module decides block sizes from a memory budget and
-holds the few helpers that wrap kernels with :func:`xarray.apply_ufunc`.
+holds the few helpers that wrap kernels with :func:`xarray.apply_ufunc` or
+:func:`dask.array.blockwise`.
 Nothing here stores scheduler state: whatever dask scheduler is active
 (threaded by default, a ``distributed.Client`` when one exists) computes.
 """
@@ -25,6 +26,7 @@ __all__ = [
     "parse_block_bytes",
     "channel_block_size",
     "resolve_channel_chunks",
+    "planes_to_rows",
 ]
 
 #: Default memory budget for one channel block of the input cube, in bytes
@@ -159,3 +161,70 @@ def resolve_channel_chunks(
         return channel_block_size(n_channel, ny, nx, itemsize, block_bytes=block_bytes)
     size = positive_int("chunks", chunks)
     return min(size, int(n_channel))
+
+
+def _first_block(blocks: Any) -> Any:
+    """The one block of an axis that :func:`dask.array.blockwise` passes as a (nested) list."""
+    while isinstance(blocks, list):
+        if len(blocks) != 1:  # pragma: no cover - planes_to_rows rechunks the plane axes whole
+            raise ValidationError(f"expected one block along the plane axes, got {len(blocks)}")
+        blocks = blocks[0]
+    return blocks
+
+
+def _call_on_planes(*blocks: Any, function: Any, **kwargs: Any) -> np.ndarray:
+    return function(_first_block(blocks[0]), *blocks[1:], **kwargs)
+
+
+def planes_to_rows(
+    function: Any,
+    data: Any,
+    *per_channel: Any,
+    row_dim: str,
+    n_rows: int,
+    dtype: Any = np.float64,
+    **kwargs: Any,
+) -> Any:
+    """Apply ``function(block, *per_channel_blocks, **kwargs) -> (n_channel, n_rows)`` to every channel block.
+
+    ``data`` is an :class:`xarray.DataArray` with dims ``(channel, y, x)``
+    (in any order); ``per_channel`` are 1-D DataArrays along ``channel``,
+    passed block by block.  Each task receives its channel block of ``data``
+    as stored: the spatial axes are contracted without the copy that
+    :func:`xarray.apply_ufunc` makes to concatenate core dimensions
+    (``concatenate=False``; the plane axes are whole, one block).  Large
+    ``kwargs`` (a sparse operator) enter the graph once.  numpy-backed data
+    is computed at once.
+
+    Returns
+    -------
+    xarray.DataArray
+        dims ``(channel, row_dim)``, chunked like ``data`` along ``channel``,
+        with the attrs of ``data``.
+
+    Examples
+    --------
+    >>> import xarray as xr
+    >>> cube = xr.DataArray(np.ones((5, 3, 4)), dims=("channel", "y", "x")).chunk({"channel": 2})
+    >>> rows = planes_to_rows(lambda b: b.sum(axis=(1, 2))[:, None], cube, row_dim="row", n_rows=1)
+    >>> rows.dims, rows.chunks, float(rows.sum())
+    (('channel', 'row'), ((2, 2, 1), (1,)), 60.0)
+    """
+    import dask.array as da
+    import xarray as xr
+
+    array = data.transpose("channel", "y", "x").data
+    coords = {"channel": data["channel"]} if "channel" in data.coords else {}
+    if not isinstance(array, da.Array):
+        values = function(np.asarray(array), *[np.asarray(p.values) for p in per_channel], **kwargs)
+        return xr.DataArray(np.asarray(values, dtype=dtype), dims=("channel", row_dim), coords=coords, attrs=data.attrs)
+    array = array.rechunk({1: -1, 2: -1})
+    extra: list[Any] = []
+    for values in per_channel:
+        column = values.data if isinstance(values.data, da.Array) else da.from_array(np.asarray(values.values))
+        extra += [column.rechunk((array.chunks[0],)), "c"]
+    rows = da.blockwise(
+        _call_on_planes, "cr", array, "cyx", *extra, new_axes={"r": int(n_rows)}, concatenate=False,
+        dtype=dtype, meta=np.empty((0, 0), dtype=dtype), function=function, **kwargs,
+    )
+    return xr.DataArray(rows, dims=("channel", row_dim), coords=coords, attrs=data.attrs)

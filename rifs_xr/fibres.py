@@ -3,8 +3,9 @@
 The aperture operator ``A`` (fibre x pixel, :mod:`scipy.sparse`) is built once
 per observation from the design, the cube's angular pixel scale and its field
 centre, optionally with the seeing folded in (DESIGN §2).  It is applied to
-channel blocks with :func:`xarray.apply_ufunc` (``dask="parallelized"``); the
-matrix enters the dask graph once.  When the seeing varies with wavelength,
+channel blocks with :func:`rifs_xr._dask.planes_to_rows` (a
+:func:`dask.array.blockwise` that hands each task its block as read, without
+a copy); the matrix enters the dask graph once.  When the seeing varies with wavelength,
 the fibre aperture patches enter the graph instead and each block's task
 folds in the kernel at that block's wavelengths.
 """
@@ -19,6 +20,7 @@ import scipy.sparse as sp
 import xarray as xr
 
 from . import __version__
+from ._dask import planes_to_rows
 from ._validate import one_of
 from .errors import GeometryError, ValidationError
 from .kernels.operators import aperture_matrix, aperture_patches_on_grid, apply_rows, apply_rows_variance
@@ -298,7 +300,6 @@ def observe_fibres(
     x, y, r = _fibre_pixels(table, shape, scale)
     flux = cube["flux"]
     n_fibre = table.sizes["fibre"]
-    gufunc = {"output_sizes": {"fibre": n_fibre}}
     out_dtype = flux.dtype if np.issubdtype(flux.dtype, np.floating) else np.float64
 
     if varying:
@@ -321,10 +322,9 @@ def observe_fibres(
         kwargs = {"patches": patches[:3], "seeing": psf, "scale_arcsec": scale, "shape": shape}
 
         def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
-            return xr.apply_ufunc(
-                _apply_block_varying, data.chunk({"channel": chunks}), wave, kwargs={**kwargs, "square": square},
-                input_core_dims=[["y", "x"], []], output_core_dims=[["fibre"]],
-                dask="parallelized", output_dtypes=[np.float64], dask_gufunc_kwargs=gufunc,
+            return planes_to_rows(
+                _apply_block_varying, data.chunk({"channel": chunks}), wave, row_dim="fibre", n_rows=n_fibre,
+                **kwargs, square=square,
             )
 
         seeing_mode = "fused per channel block"
@@ -341,10 +341,7 @@ def observe_fibres(
                 if squared is None:
                     squared = matrix.multiply(matrix).tocsr()
                 op = squared
-            return xr.apply_ufunc(
-                _apply_matrix, data, kwargs={"matrix": op}, input_core_dims=[["y", "x"]], output_core_dims=[["fibre"]],
-                dask="parallelized", output_dtypes=[np.float64], dask_gufunc_kwargs=gufunc,
-            )
+            return planes_to_rows(_apply_matrix, data, row_dim="fibre", n_rows=n_fibre, matrix=op)
 
         seeing_mode = "fused" if psf is not None else "none"
 

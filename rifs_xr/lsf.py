@@ -21,14 +21,15 @@ How it is applied
 -----------------
 The operator is the sparse matrix of :func:`rifs_xr.kernels.lsf.lsf_matrix`
 (exact integration of each Gaussian over the channel edges; log-spaced
-grids use geometric channel edges).  Each fibre block is convolved with the
-**whole channel axis in one chunk**: the RSS is small (fibres x channels, a
-few tens of MB for a MaNGA RSS), so :func:`apply_lsf` rechunks ``flux`` and
-``ivar`` to whole-channel blocks (split over fibres to stay near 32 MiB per
-block), applies the kernel with :func:`xarray.apply_ufunc`, and rechunks the
-result back to the input chunks.  This is exact for any kernel width (a
-per-channel width would need the largest half-width as the ``map_overlap``
-depth) and the result cannot depend on the input channel chunking.
+grids use geometric channel edges).  The operator is banded: output
+channel ``i`` draws on inputs within the kernel's half-width ``h`` (the
+largest over channels, so a per-channel width is covered).  Lazy inputs keep
+their chunks: each channel block is extended by ``h`` channels from its
+neighbours (:func:`dask.array.overlap.overlap`; blocks shorter than ``h`` are
+first merged) and convolved with the operator rows it owns.  Every output is
+the same sum, in the same order, as the whole-axis product, so the result is
+bit for bit independent of the chunking, and the RSS streams: an output block
+waits only for its neighbours, never for the whole axis.
 
 Flux and variance
 -----------------
@@ -64,6 +65,8 @@ from .kernels.lsf import (
     FWHM_TO_SIGMA,
     SPEED_OF_LIGHT_KMS,
     convolve_spectra,
+    kernel_half_width,
+    kernel_rows,
     lsf_matrix,
 )
 
@@ -71,9 +74,6 @@ __all__ = ["LSF", "MANGA_SIGMA_KMS", "apply_lsf", "channel_unit_scale"]
 
 #: Average MaNGA instrumental dispersion used by RealSim-IFS (km s-1).
 MANGA_SIGMA_KMS: float = 74.0
-
-#: Approximate target number of values per block when convolving (32 MiB of float64).
-_BLOCK_VALUES = 2**22
 
 
 def channel_unit_scale(channel_type: str, channel_units: str) -> float:
@@ -380,6 +380,61 @@ def _as_lsf(lsf: LSF | float | None) -> LSF | None:
     return LSF(sigma_kms=finite_number("lsf", lsf))
 
 
+def _merge_short_chunks(chunks: tuple[int, ...], minimum: int) -> tuple[int, ...]:
+    """Merge neighbouring chunks until every chunk has at least ``minimum`` channels (or there is one)."""
+    merged: list[int] = []
+    for size in chunks:
+        if merged and merged[-1] < minimum:
+            merged[-1] += size
+        else:
+            merged.append(size)
+    if len(merged) > 1 and merged[-1] < minimum:
+        last = merged.pop()
+        merged[-1] += last
+    return tuple(merged)
+
+
+def _convolve_banded(
+    inputs: list[xr.DataArray], K: Any, *, other: str, has_ivar: bool, max_invalid_fraction: float
+) -> list[xr.DataArray]:
+    """Lazy LSF: each channel block of the output from its own block and the kernel half-width around it.
+
+    The operator is banded, so output channels ``[s, e)`` need only inputs
+    ``[s - h, e + h)``: blocks are extended by ``h`` channels from their
+    neighbours (:func:`dask.array.overlap.overlap`) and convolved with the
+    rows of ``K`` they own, which is bit for bit the whole-axis product.
+    The RSS then streams block by block (no task waits for the whole axis).
+    """
+    import dask.array as da
+
+    half = kernel_half_width(K)
+    n_chan = K.shape[0]
+    datas = [a.transpose(other, "channel").data for a in inputs]
+    datas = [d if isinstance(d, da.Array) else da.from_array(d, chunks=(-1, -1)) for d in datas]
+    work = _merge_short_chunks(datas[0].chunks[1], max(half, 1))
+    datas = [d.rechunk((datas[0].chunks[0], work)) for d in datas]
+    edges = np.cumsum((0,) + work)
+    if half > 0 and len(work) > 1:
+        datas = [da.overlap.overlap(d, depth={0: 0, 1: half}, boundary="none") for d in datas]
+
+    def block(*arrays: np.ndarray, block_id: tuple[int, ...]) -> np.ndarray:
+        k = block_id[-1]  # (new stacking axis, fibre block, channel block)
+        start, stop = int(edges[k]), int(edges[k + 1])
+        window = (max(0, start - half), min(n_chan, stop + half)) if len(work) > 1 else (0, n_chan)
+        rows = kernel_rows(K, start, stop, *window)
+        f_out, iv_out = convolve_spectra(
+            arrays[0], rows, arrays[1] if has_ivar else None, max_invalid_fraction=max_invalid_fraction
+        )
+        return np.stack([f_out, iv_out]) if has_ivar else f_out[None]
+
+    stacked = da.map_blocks(
+        block, *datas, new_axis=0, chunks=((1 + has_ivar,), datas[0].chunks[0], work),
+        dtype=np.float64, meta=np.empty((0, 0, 0), np.float64),
+    )
+    dims = (other, "channel")
+    return [xr.DataArray(stacked[k], dims=dims) for k in range(1 + has_ivar)]
+
+
 def apply_lsf(
     rss: xr.Dataset,
     lsf: LSF | float | None,
@@ -460,34 +515,18 @@ def apply_lsf(
         raise ValidationError(f"rss.ivar must have the dims of flux {flux.dims}, got {rss['ivar'].dims}")
     other = flux.dims[0] if flux.dims[1] == "channel" else flux.dims[1]
     inputs = [flux] + ([rss["ivar"].transpose(*flux.dims)] if has_ivar else [])
-    lazy = any(a.chunks is not None for a in inputs)
-    if lazy:
-        n_other = flux.sizes[other]
-        n_chan = flux.sizes["channel"]
-        per_block = max(1, min(n_other, _BLOCK_VALUES // max(n_chan, 1)))
-        inputs = [a.chunk({other: per_block, "channel": -1}) for a in inputs]
-
-    def _kernel(*arrays: np.ndarray) -> Any:
+    if any(a.chunks is not None for a in inputs):
+        results = _convolve_banded(inputs, K, other=other, has_ivar=has_ivar, max_invalid_fraction=mif)
+    else:
         f_out, iv_out = convolve_spectra(
-            arrays[0], K, arrays[1] if has_ivar else None, max_invalid_fraction=mif
+            inputs[0].transpose(other, "channel").values, K,
+            inputs[1].transpose(other, "channel").values if has_ivar else None, max_invalid_fraction=mif,
         )
-        return (f_out, iv_out) if has_ivar else f_out
-
-    core = [["channel"]] * len(inputs)
-    result = xr.apply_ufunc(
-        _kernel,
-        *inputs,
-        input_core_dims=core,
-        output_core_dims=core,
-        dask="parallelized",
-        output_dtypes=[np.float64] * len(inputs),
-        keep_attrs=False,
-    )
-    results = result if has_ivar else (result,)
-    names = ["flux", "ivar"][: len(results)]
-    for name, res in zip(names, results):
+        dims = (other, "channel")
+        results = [xr.DataArray(f_out, dims=dims)] + ([xr.DataArray(iv_out, dims=dims)] if has_ivar else [])
+    for name, res in zip(["flux", "ivar"], results):
         res = res.transpose(*rss[name].dims)
-        if lazy:
+        if res.chunks is not None:
             orig = rss[name].chunksizes or rss[name].chunk().chunksizes
             res = res.chunk({d: orig[d] for d in res.dims})
         out[name] = rss[name].copy(data=res.data)

@@ -224,6 +224,49 @@ def test_chunked_equals_unchunked_and_lazy():
     np.testing.assert_allclose(other.flux.values, ref.flux.values, rtol=1e-13, atol=1e-15)
 
 
+@pytest.mark.parametrize("channel_chunk", [3, 37, 64, 400])  # 3 and 37: shorter than / not dividing the axis
+def test_banded_lazy_lsf_is_bit_identical_to_the_whole_axis(channel_chunk):
+    rng = np.random.default_rng(5)
+    flux = rng.normal(1, 0.3, (4, V_CHAN.size))
+    ivar = rng.uniform(1, 4, flux.shape)
+    ivar[2, 100:104] = 0  # invalid inputs: renormalisation must match too
+    flux[3, 200] = np.nan
+    lsf = LSF(sigma_kms=30.0)
+    ref = apply_lsf(make_rss(V_CHAN, flux, ivar), lsf)
+    lazy = apply_lsf(make_rss(V_CHAN, flux, ivar, chunks={"fibre": 3, "channel": channel_chunk}), lsf)
+    assert lazy.flux.chunks == ((3, 1), lazy.flux.chunks[1]) and lazy.flux.chunks[1][0] == min(channel_chunk, 400)
+    with dask.config.set(scheduler="synchronous"):
+        np.testing.assert_array_equal(lazy.flux.values, ref.flux.values)
+        np.testing.assert_array_equal(lazy.ivar.values, ref.ivar.values)
+
+
+def test_lazy_lsf_block_reads_only_its_neighbours():
+    """Streaming: an output channel block needs the input blocks within the kernel half-width, not the whole axis."""
+    from rifs_xr.kernels.lsf import kernel_half_width
+
+    n_chan, chunk = V_CHAN.size, 50
+    sigma = 12.0
+    half = kernel_half_width(lsf_matrix(V_CHAN, sigma))  # channels of 4 km/s
+    assert 0 < half < chunk
+
+    def source(block_info=None):
+        (c0, c1) = block_info[None]["array-location"][1]
+        if c0 >= 3 * chunk:
+            raise AssertionError(f"output block 0 read input channels {c0}..{c1}")
+        return np.ones((2, c1 - c0))
+
+    flux = da.map_blocks(source, chunks=((2,), (chunk,) * (n_chan // chunk)), dtype=float, meta=np.empty((0, 0)))
+    rss = make_rss(V_CHAN, np.ones((2, n_chan)))
+    rss["flux"] = (("fibre", "channel"), flux)
+    out = apply_lsf(rss, LSF(sigma_kms=sigma))
+    with dask.config.set(scheduler="synchronous"):
+        first = out.flux[:, :chunk].values  # computing all would raise
+    np.testing.assert_allclose(first[:, half:chunk], 1.0, rtol=1e-12)
+    with pytest.raises(AssertionError, match="read input channels"):
+        with dask.config.set(scheduler="synchronous"):
+            out.flux.values
+
+
 def test_wavelength_axis_sigma_angstrom_and_units():
     lam = 5000.0 + 0.5 * np.arange(300)
     flux = np.zeros(lam.size)

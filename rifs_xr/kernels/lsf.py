@@ -66,6 +66,8 @@ __all__ = [
     "channel_edges",
     "lsf_matrix",
     "convolve_spectra",
+    "kernel_half_width",
+    "kernel_rows",
 ]
 
 #: sigma = FWHM * FWHM_TO_SIGMA for a Gaussian, i.e. 1 / (2 sqrt(2 ln 2)).
@@ -331,8 +333,10 @@ def convolve_spectra(
     flux : array_like, shape (m, n)
         Spectra, one per row, channel along the last axis (flux per channel,
         any units).
-    kernel : scipy.sparse matrix, shape (n, n)
-        Operator from :func:`lsf_matrix` (``K[i, j]``: input ``j`` to output ``i``).
+    kernel : scipy.sparse matrix, shape (n_out, n)
+        Operator from :func:`lsf_matrix` (``K[i, j]``: input ``j`` to output
+        ``i``), or a band of its rows restricted to the input channels those
+        rows touch (see :func:`kernel_rows`).
     ivar : array_like, shape (m, n), optional
         Inverse variance of ``flux`` (units of flux**-2).  An input value is
         *invalid* where ``ivar`` is not > 0 (0, negative or NaN) or ``flux``
@@ -348,9 +352,9 @@ def convolve_spectra(
 
     Returns
     -------
-    flux_out : numpy.ndarray, shape (m, n), float64
+    flux_out : numpy.ndarray, shape (m, n_out), float64
         ``flux @ K.T`` (exactly, when every input is valid).
-    ivar_out : numpy.ndarray or None, shape (m, n), float64
+    ivar_out : numpy.ndarray or None, shape (m, n_out), float64
         ``1 / V_out`` with ``V_out = (m V) @ (K**2).T * (w / (w - u))**2``
         where the output is valid and ``V_out > 0``, else 0.  None without
         ``ivar``.
@@ -372,9 +376,9 @@ def convolve_spectra(
     if f.ndim != 2:
         raise ValidationError(f"flux must be 2-D (spectrum, channel), got shape {f.shape}")
     n = f.shape[1]
-    if kernel.shape != (n, n):
+    if kernel.ndim != 2 or kernel.shape[1] != n:
         raise ValidationError(
-            f"kernel shape {kernel.shape} does not match the {n} channels of flux; "
+            f"kernel shape {kernel.shape} does not match the {n} channels of flux (expected (n_out, {n})); "
             "build the kernel from the same channel axis"
         )
     K = sp.csr_matrix(kernel)
@@ -392,7 +396,7 @@ def convolve_spectra(
     fm = np.where(good, f, 0.0)
     num = (K @ fm.T).T
     if good.all():
-        return np.ascontiguousarray(num), _inverse((K.power(2) @ var.T).T, np.ones(f.shape, bool))
+        return np.ascontiguousarray(num), _inverse((K.power(2) @ var.T).T, np.ones(num.shape, bool))
     w = np.asarray(K.sum(axis=1)).ravel()[None, :]
     u = (K @ (~good).astype(float).T).T
     valid = (u <= mif * w) & (w > 0)
@@ -401,6 +405,61 @@ def convolve_spectra(
     out = np.where(valid, num * scale, 0.0)
     v_out = (K.power(2) @ var.T).T * scale**2
     return np.ascontiguousarray(out), _inverse(v_out, valid)
+
+
+def kernel_half_width(kernel: sp.spmatrix) -> int:
+    """Largest distance, in channels, between an output channel and an input it draws on.
+
+    A block of output channels ``[s, e)`` needs the inputs ``[s - h, e + h)``
+    (clipped to the axis) and nothing else, ``h`` being this half-width.
+
+    Examples
+    --------
+    >>> kernel_half_width(lsf_matrix(np.arange(50.0), 2.0, truncate=4.0))  # 4 sigma of 2 channels
+    8
+    >>> kernel_half_width(lsf_matrix(np.arange(5.0), 0.0))
+    0
+    """
+    K = sp.csr_matrix(kernel)
+    K.sort_indices()
+    rows = np.flatnonzero(np.diff(K.indptr) > 0)
+    if rows.size == 0:
+        return 0
+    first = K.indices[K.indptr[rows]]
+    last = K.indices[K.indptr[rows + 1] - 1]
+    return int(max(np.max(rows - first), np.max(last - rows), 0))
+
+
+def kernel_rows(kernel: sp.spmatrix, start: int, stop: int, window_start: int, window_stop: int) -> sp.csr_matrix:
+    """Rows ``[start, stop)`` of an LSF operator, restricted to input channels ``[window_start, window_stop)``.
+
+    Every non-zero of those rows must lie inside the window (take the window
+    ``[start - h, stop + h)`` with ``h`` from :func:`kernel_half_width`).
+    The values, and their order within each row, are those of the full
+    operator, so :func:`convolve_spectra` on the window gives bit for bit the
+    same outputs as on the whole axis.
+
+    Examples
+    --------
+    >>> K = lsf_matrix(np.arange(20.0), 1.0)
+    >>> h = kernel_half_width(K)
+    >>> part = kernel_rows(K, 8, 12, 8 - h, 12 + h)
+    >>> part.shape == (4, 4 + 2 * h), bool(np.array_equal(part.toarray(), K[8:12, 8 - h:12 + h].toarray()))
+    (True, True)
+    """
+    K = sp.csr_matrix(kernel)
+    K.sort_indices()
+    lo, hi = K.indptr[start], K.indptr[stop]
+    indices = K.indices[lo:hi]
+    if indices.size and (indices.min() < window_start or indices.max() >= window_stop):
+        raise ValidationError(
+            f"rows {start}..{stop - 1} of the LSF operator reach channels {int(indices.min())}..{int(indices.max())},"
+            f" outside the window {window_start}..{window_stop - 1}; widen the window by the kernel half-width"
+        )
+    return sp.csr_matrix(
+        (K.data[lo:hi], indices - window_start, K.indptr[start : stop + 1] - lo),
+        shape=(stop - start, window_stop - window_start),
+    )
 
 
 def _inverse(v: np.ndarray, valid: np.ndarray) -> np.ndarray:
