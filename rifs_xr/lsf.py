@@ -395,7 +395,7 @@ def _merge_short_chunks(chunks: tuple[int, ...], minimum: int) -> tuple[int, ...
 
 
 def _convolve_banded(
-    inputs: list[xr.DataArray], K: Any, *, other: str, has_ivar: bool, max_invalid_fraction: float
+    inputs: list[xr.DataArray], K: Any, *, other: str, has_ivar: bool, max_invalid_fraction: float, dtype: Any
 ) -> list[xr.DataArray]:
     """Lazy LSF: each channel block of the output from its own block and the kernel half-width around it.
 
@@ -425,11 +425,11 @@ def _convolve_banded(
         f_out, iv_out = convolve_spectra(
             arrays[0], rows, arrays[1] if has_ivar else None, max_invalid_fraction=max_invalid_fraction
         )
-        return np.stack([f_out, iv_out]) if has_ivar else f_out[None]
+        return (np.stack([f_out, iv_out]) if has_ivar else f_out[None]).astype(dtype, copy=False)
 
     stacked = da.map_blocks(
         block, *datas, new_axis=0, chunks=((1 + has_ivar,), datas[0].chunks[0], work),
-        dtype=np.float64, meta=np.empty((0, 0, 0), np.float64),
+        dtype=dtype, meta=np.empty((0, 0, 0), dtype),
     )
     dims = (other, "channel")
     return [xr.DataArray(stacked[k], dims=dims) for k in range(1 + has_ivar)]
@@ -464,9 +464,10 @@ def apply_lsf(
     Returns
     -------
     xarray.Dataset
-        New RSS with broadened ``flux`` (float64) and, when the input had it,
-        propagated ``ivar``; dask-backed inputs stay lazy and keep their
-        chunks.  Adds attrs ``lsf_*`` and the coordinate ``lsf_sigma``
+        New RSS with broadened ``flux`` and, when the input had it,
+        propagated ``ivar``, in the precision of the inputs (float32 in,
+        float32 out; computed in float64); dask-backed inputs stay lazy and
+        keep their chunks.  Adds attrs ``lsf_*`` and the coordinate ``lsf_sigma``
         (channel; total Gaussian sigma applied so far, in channel units:
         combined in quadrature with an earlier ``lsf_sigma``).
 
@@ -515,15 +516,21 @@ def apply_lsf(
         raise ValidationError(f"rss.ivar must have the dims of flux {flux.dims}, got {rss['ivar'].dims}")
     other = flux.dims[0] if flux.dims[1] == "channel" else flux.dims[1]
     inputs = [flux] + ([rss["ivar"].transpose(*flux.dims)] if has_ivar else [])
+    floating = [a.dtype for a in inputs if np.issubdtype(a.dtype, np.floating)]
+    out_dtype = np.result_type(*floating) if len(floating) == len(inputs) else np.dtype(np.float64)
     if any(a.chunks is not None for a in inputs):
-        results = _convolve_banded(inputs, K, other=other, has_ivar=has_ivar, max_invalid_fraction=mif)
+        results = _convolve_banded(
+            inputs, K, other=other, has_ivar=has_ivar, max_invalid_fraction=mif, dtype=out_dtype
+        )
     else:
         f_out, iv_out = convolve_spectra(
             inputs[0].transpose(other, "channel").values, K,
             inputs[1].transpose(other, "channel").values if has_ivar else None, max_invalid_fraction=mif,
         )
         dims = (other, "channel")
-        results = [xr.DataArray(f_out, dims=dims)] + ([xr.DataArray(iv_out, dims=dims)] if has_ivar else [])
+        results = [xr.DataArray(f_out.astype(out_dtype, copy=False), dims=dims)]
+        if has_ivar:
+            results.append(xr.DataArray(iv_out.astype(out_dtype, copy=False), dims=dims))
     for name, res in zip(["flux", "ivar"], results):
         res = res.transpose(*rss[name].dims)
         if res.chunks is not None:

@@ -401,10 +401,12 @@ def add_noise(
     Returns
     -------
     xarray.Dataset
-        New RSS: ``flux`` = dimmed flux + N(0, V) (float64), ``ivar`` =
+        New RSS: ``flux`` = dimmed flux + N(0, V), ``ivar`` =
         ``1 / (V_existing + V)``; attrs ``noise_*`` (model, parameters,
         ``noise_seed``, ``noise_redshift``, ``noise_dimming_factor``,
         ``noise_tile``).  Dask-backed inputs stay lazy with their chunks.
+        Outputs keep the precision of ``flux`` (float32 in, float32 out;
+        integer input gives float64); the noise is computed in float64.
 
     Raises
     ------
@@ -472,6 +474,7 @@ def add_noise(
         aux = [a.chunk({d: chunks[d] for d in a.dims}) for a in aux]
 
     n_out = 2 + int(keep_noiseless)
+    out_dtype = flux.dtype if np.issubdtype(flux.dtype, np.floating) else np.dtype(np.float64)
 
     def _block(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
         f = np.asarray(arrays[0], dtype=float) * factor
@@ -504,7 +507,7 @@ def add_noise(
         with np.errstate(divide="ignore", invalid="ignore"):
             ivar_out = np.where(ok, 1.0 / np.where(ok, v_tot, 1.0), 0.0)
         res = (noisy, ivar_out) + ((f,) if keep_noiseless else ())
-        return res
+        return tuple(r.astype(out_dtype, copy=False) for r in res)
 
     results = xr.apply_ufunc(
         _block,
@@ -512,7 +515,7 @@ def add_noise(
         *aux,
         output_core_dims=[[]] * n_out,
         dask="parallelized",
-        output_dtypes=[np.float64] * n_out,
+        output_dtypes=[out_dtype] * n_out,
         keep_attrs=False,
     )
     # apply_ufunc broadcasts to (fibre, channel); make sure of the order

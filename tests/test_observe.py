@@ -111,6 +111,25 @@ def test_observe_is_lazy_records_provenance_and_is_chunk_invariant():
     assert not np.array_equal(different.rss.flux.values, obs.rss.flux.values)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_products_keep_the_input_precision(dtype):
+    """float32 in, float32 products (as MaNGA's FLUX/IVAR); float64 stays float64; values agree to float32 precision."""
+    from rifs_xr.synthetic import exponential_disc
+
+    base = exponential_disc(n_pixels=48, galaxy_id="dtype", vlim_kms=200, delv_kms=10).to_dataset(chunks=9)
+    cube = base.assign(flux=base.flux.astype(dtype))
+    noise = Noise(snr=10.0, reference_flux=1e6)
+    obs = observe(cube, design="N19", redshift=Z, seeing=1.5, lsf=LSF(sigma_kms=30.0), noise=noise, seed=2)
+    for part in (obs.rss, obs.cube):
+        assert part.flux.dtype == dtype and part.ivar.dtype == dtype
+    if dtype == np.float32:
+        ref = observe(base.assign(flux=base.flux.astype(np.float32).astype(np.float64)), design="N19", redshift=Z,
+                      seeing=1.5, lsf=LSF(sigma_kms=30.0), noise=noise, seed=2)
+        scale = float(np.abs(ref.cube.flux.values).max())
+        np.testing.assert_allclose(obs.cube.flux.values, ref.cube.flux.values, rtol=2e-6, atol=1e-6 * scale)
+        np.testing.assert_allclose(obs.rss.ivar.values, ref.rss.ivar.values, rtol=2e-6)
+
+
 def test_reconstructed_variance_matches_monte_carlo():
     # every channel is an independent noise realisation of the same flat sky
     cube = _flat_cube(n_channel=1500, n_pixels=80, scale_arcsec=0.25, value=1.0, chunks=500)
