@@ -9,13 +9,16 @@ What it does, in one run:
    axis.  The spectrum is synthetic (continuum plus Gaussian absorption
    lines at the strong stellar features).  Generation is itself out of core:
    ``dask.array.map_blocks`` writes one channel block at a time.
-2. For every cube, each in its own subprocess (so peaks are independent):
-   the **floor** (read the input once through dask with the cube's chunks,
-   ``da.from_zarr(...).sum()``), the **chain** (``open_cube`` -> ``observe``
-   with the MaNGA N127 design, 1.5" seeing, the MaNGA LSF and noise ->
-   ``write_observation`` into a Zarr store, default settings), and the floor
-   again.  It prints wall times, the ratio chain / floor (best floor) and
-   the peak resident memory of each process (``VmHWM``).
+2. For every cube, each in its own subprocess (so peaks are independent),
+   alternating ``--repeat`` times (default 3): the **floor** (read the input
+   once through dask with the cube's chunks, ``da.from_zarr(...).sum()``)
+   and the **chain** (``open_cube`` -> ``observe`` with the MaNGA N127
+   design, 1.5" seeing, the MaNGA LSF and noise -> ``write_observation``
+   into a Zarr store, default settings), then the floor once more.  It
+   prints every wall time, the ratio of the best chain to the best floor
+   (the machines are shared: the best of a few interleaved runs is the
+   least disturbed), the ratio of the medians, and the peak resident memory
+   of each process (``VmHWM``; the largest over the chain runs).
 
 Targets (issue "Out of core"): ratio <= 1.5, peak <= 1.5 GB with default
 settings, the same peak for 1000 and 3000 channels.
@@ -204,6 +207,10 @@ def _run_worker(args: list[str]) -> dict:
 # --------------------------------------------------------------------------- driver
 
 
+def _times(runs: list[dict], key: str) -> str:
+    return ", ".join(f"{run[key]:.2f}" for run in runs)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--channels", type=int, nargs="+", default=None, help="channel counts (default 1000 3000)")
@@ -211,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", default=None, help="cache directory (default $TMPDIR/rifs_xr_bench)")
     parser.add_argument("--quick", action="store_true", help="small cubes (200 / 600 channels of 256 x 256)")
     parser.add_argument("--wavelength-dependent-seeing", action="store_true", help="seeing FWHM ~ lambda**-0.2, operator per block")
+    parser.add_argument("--repeat", type=int, default=3, help="chain runs per cube, interleaved with floor runs (default 3)")
     parser.add_argument("--keep-output", action="store_true")
     parser.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -246,34 +254,42 @@ def main(argv: list[str] | None = None) -> int:
         out = os.path.join(cache, f"out_{n}x{size}.zarr")
         shutil.rmtree(out, ignore_errors=True)
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-        floor1 = _run_worker(["floor", path])
-        chain = _run_worker(["chain", path, out, "1" if args.wavelength_dependent_seeing else "0"])
-        floor2 = _run_worker(["floor", path])
+        floors, chains = [], []
+        for _ in range(max(1, args.repeat)):
+            floors.append(_run_worker(["floor", path]))
+            shutil.rmtree(out, ignore_errors=True)
+            chains.append(_run_worker(["chain", path, out, "1" if args.wavelength_dependent_seeing else "0"]))
+        floors.append(_run_worker(["floor", path]))
         if not args.keep_output:
             shutil.rmtree(out, ignore_errors=True)
-        floor = min(floor1["wall_s"], floor2["wall_s"])
-        floor_cpu = min(floor1["cpu_s"], floor2["cpu_s"])
-        rows.append((n, floor1, floor2, chain, floor, floor_cpu))
+        floor = min(f["wall_s"] for f in floors)
+        floor_cpu = min(f["cpu_s"] for f in floors)
+        best = min(chains, key=lambda c: c["wall_s"])
+        chain_cpu = min(c["cpu_s"] for c in chains)
+        median_ratio = float(np.median([c["wall_s"] for c in chains]) / np.median([f["wall_s"] for f in floors]))
+        peak = max(c["peak_bytes"] for c in chains)
+        rows.append((n, best, floor, floor_cpu, chain_cpu, median_ratio, peak))
         gb = n * size * size * 4 / 1e9
-        print(f"\n{n} channels x {size} x {size} float32 ({gb:.2f} GB), input chunks {chain['input_chunks']} channels"
+        print(f"\n{n} channels x {size} x {size} float32 ({gb:.2f} GB), input chunks {best['input_chunks']} channels"
               f" (load average before: {load:.1f})")
-        print(f"  floor (read once through dask): {floor1['wall_s']:.2f} s, {floor2['wall_s']:.2f} s"
-              f" ({gb / floor:.2f} GB/s; CPU {floor1['cpu_s']:.2f} s, {floor2['cpu_s']:.2f} s);"
-              f" peak RSS {floor1['peak_bytes'] / 2**30:.2f} GiB")
-        print(f"  chain (open_cube -> observe -> write_observation): {chain['wall_s']:.2f} s (CPU {chain['cpu_s']:.2f} s)"
-              f" (graph built in {chain['build_s']:.2f} s); peak RSS {chain['peak_bytes'] / 2**30:.2f} GiB"
-              f" ({chain['rss_after_imports'] / 2**30:.2f} GiB after imports)")
-        print(f"  output: cube {chain['cube_shape']} in chunks {chain['output_chunks']}, {chain['n_fibre']} fibre spectra,"
-              f" {chain['output_bytes'] / 2**20:.0f} MiB on disk")
-        print(f"  ratio chain / floor: {chain['wall_s'] / floor:.2f} wall, {chain['cpu_s'] / floor_cpu:.2f} CPU")
+        print(f"  floor (read once through dask): {_times(floors, 'wall_s')} s"
+              f" (best {gb / floor:.2f} GB/s; CPU {_times(floors, 'cpu_s')} s);"
+              f" peak RSS {max(f['peak_bytes'] for f in floors) / 2**30:.2f} GiB")
+        print(f"  chain (open_cube -> observe -> write_observation): {_times(chains, 'wall_s')} s"
+              f" (CPU {_times(chains, 'cpu_s')} s; graph built in {best['build_s']:.2f} s);"
+              f" peak RSS {peak / 2**30:.2f} GiB ({best['rss_after_imports'] / 2**30:.2f} GiB after imports)")
+        print(f"  output: cube {best['cube_shape']} in chunks {best['output_chunks']}, {best['n_fibre']} fibre spectra,"
+              f" {best['output_bytes'] / 2**20:.0f} MiB on disk")
+        print(f"  ratio chain / floor: {best['wall_s'] / floor:.2f} wall (best of each; medians {median_ratio:.2f}),"
+              f" {chain_cpu / floor_cpu:.2f} CPU")
 
-    print("\nsummary")
-    print(f"  {'channels':>8} {'GB':>6} {'floor s':>8} {'chain s':>8} {'ratio':>6} {'CPU ratio':>9} {'peak GiB':>9}")
-    for n, _, _, chain, floor, floor_cpu in rows:
-        print(f"  {n:>8} {n * size * size * 4 / 1e9:>6.2f} {floor:>8.2f} {chain['wall_s']:>8.2f}"
-              f" {chain['wall_s'] / floor:>6.2f} {chain['cpu_s'] / floor_cpu:>9.2f} {chain['peak_bytes'] / 2**30:>9.2f}")
+    print("\nsummary (best of interleaved runs)")
+    print(f"  {'channels':>8} {'GB':>6} {'floor s':>8} {'chain s':>8} {'ratio':>6} {'median':>6} {'CPU ratio':>9} {'peak GiB':>9}")
+    for n, best, floor, floor_cpu, chain_cpu, median_ratio, peak in rows:
+        print(f"  {n:>8} {n * size * size * 4 / 1e9:>6.2f} {floor:>8.2f} {best['wall_s']:>8.2f}"
+              f" {best['wall_s'] / floor:>6.2f} {median_ratio:>6.2f} {chain_cpu / floor_cpu:>9.2f} {peak / 2**30:>9.2f}")
     if len(rows) > 1:
-        peaks = [r[3]["peak_bytes"] for r in rows]
+        peaks = [r[6] for r in rows]
         print(f"  peak memory ratio largest / smallest cube: {max(peaks) / min(peaks):.2f}")
     return 0
 

@@ -23,7 +23,13 @@ from . import __version__
 from ._dask import planes_to_rows
 from ._validate import one_of
 from .errors import GeometryError, ValidationError
-from .kernels.operators import aperture_matrix, aperture_patches_on_grid, apply_rows, apply_rows_variance
+from .kernels.operators import (
+    aperture_matrix,
+    aperture_patches_on_grid,
+    apply_rows,
+    apply_rows_variance,
+    compact_operator,
+)
 from .kernels.overlap import OVERLAP_METHODS, patches_to_csr
 from .placement import Placement
 
@@ -206,7 +212,7 @@ def _block_matrix(wavelength: np.ndarray, *, patches, seeing, scale_arcsec, shap
     return matrix
 
 
-def _apply_matrix(block: np.ndarray, *, matrix: sp.csr_matrix) -> np.ndarray:
+def _apply_matrix(block: np.ndarray, *, matrix: Any) -> np.ndarray:
     return apply_rows(matrix, block)
 
 
@@ -332,16 +338,12 @@ def observe_fibres(
         kernel = psf.kernel(scale) if psf is not None else None
         matrix, coverage = aperture_matrix(x, y, r, shape, method=method, kernel=kernel)
         lost = _check_outside(coverage, table, policy)
-        squared = None
+        compact: dict[bool, Any] = {}  # the operator (and its square) restricted to the pixels it touches, built once
 
         def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
-            nonlocal squared
-            op = matrix
-            if square:
-                if squared is None:
-                    squared = matrix.multiply(matrix).tocsr()
-                op = squared
-            return planes_to_rows(_apply_matrix, data, row_dim="fibre", n_rows=n_fibre, matrix=op)
+            if square not in compact:
+                compact[square] = compact_operator(matrix.multiply(matrix).tocsr() if square else matrix)
+            return planes_to_rows(_apply_matrix, data, row_dim="fibre", n_rows=n_fibre, matrix=compact[square])
 
         seeing_mode = "fused" if psf is not None else "none"
 

@@ -172,7 +172,10 @@ def test_matrix_enters_graph_once():
     scale = rss.attrs["input_pixel_scale_arcsec"]
     op = fibre_operator(_fibres(), shape=(48, 44), pixel_scale_arcsec=scale, kernel=seeing.kernel(scale))
     graph_bytes = len(pickle.dumps(dict(rss.flux.data.__dask_graph__())))
-    matrix_bytes = len(pickle.dumps(op.matrix))
+    # the graph holds the operator restricted to the pixels it touches, built once
+    from rifs_xr.kernels.operators import compact_operator
+
+    matrix_bytes = len(pickle.dumps(compact_operator(op.matrix)))
     assert matrix_bytes > 50_000
     assert graph_bytes < 1.5 * matrix_bytes  # one copy, not one per block (14 blocks)
 
@@ -218,3 +221,20 @@ def test_bad_overlap_and_design():
         observe_fibres(cube, _fibres().assign(core_diameter=("fibre", [1.0, 0.0, -1.0, 1.0])), redshift=0.03)
     with pytest.raises(ValidationError, match="design"):
         observe_fibres(cube, [1, 2, 3], redshift=0.03)
+
+
+def test_compact_operator_gives_the_full_product_bit_for_bit():
+    import scipy.sparse as sp
+
+    from rifs_xr.kernels.operators import apply_rows, compact_operator
+
+    rng = np.random.default_rng(3)
+    matrix = sp.random(7, 13 * 11, density=0.05, random_state=4, format="csr")
+    block = rng.normal(size=(5, 13, 11)).astype(np.float32)
+    full = np.asarray((matrix @ block.reshape(5, -1).T.astype(np.float64)).T)
+    op = compact_operator(matrix)
+    assert op.shape == matrix.shape and op.columns.size < matrix.shape[1]
+    np.testing.assert_array_equal(apply_rows(op, block), full)
+    np.testing.assert_array_equal(apply_rows(matrix, block), full)
+    with pytest.raises(ValueError, match="acts on 143 pixels"):
+        apply_rows(op, block[:, :5])

@@ -4,14 +4,15 @@
   with the seeing folded in (``A = F · P``: each fibre's aperture map
   correlated with the PSF kernel), one sparse row per fibre.
 * :func:`apply_rows` / :func:`apply_rows_variance` – apply such a matrix to a
-  block of channels ``(n_channel, ny, nx)`` in one sparse-dense product.
+  block of channels ``(n_channel, ny, nx)`` in one sparse-dense product
+  (:func:`compact_operator` restricts it once to the pixels it touches).
 * :func:`convolve_block` – the explicit path: FFT-convolve every channel of a
   block with the kernel (zero sky outside the cube).
 """
 
 from __future__ import annotations
 
-import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
@@ -22,6 +23,8 @@ from .overlap import circle_pixel_patches, patches_to_csr
 __all__ = [
     "aperture_patches_on_grid",
     "aperture_matrix",
+    "CompactOperator",
+    "compact_operator",
     "apply_rows",
     "apply_rows_variance",
     "convolve_block",
@@ -102,12 +105,65 @@ def aperture_matrix(
     return matrix, coverage
 
 
-def apply_rows(matrix: sp.csr_matrix, block: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class CompactOperator:
+    """A (row x pixel) operator restricted to the pixels it touches.
+
+    Attributes
+    ----------
+    columns : ndarray of intp
+        Flat pixel indices (``i * nx + j``) that some row touches, ascending.
+    matrix : scipy.sparse.csc_matrix, shape (n_rows, columns.size)
+        The operator on those pixels.
+    n_pixels : int
+        Pixels of the full grid (``ny * nx``).
+    """
+
+    columns: np.ndarray
+    matrix: sp.csc_matrix
+    n_pixels: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n_rows, n_pixels)``, the shape of the full operator."""
+        return (int(self.matrix.shape[0]), int(self.n_pixels))
+
+
+def compact_operator(matrix: sp.spmatrix) -> CompactOperator:
+    """Restrict a sparse (row x pixel) operator to the pixels it touches (built once, applied per block).
+
+    A fibre bundle usually covers a small part of a large cube: applying the
+    compact form gathers (and converts to float64) only those pixels, and
+    multiplies in CSC form, which streams the pixels once with the small
+    output in cache.  For canonical CSR input (sorted indices) every output
+    is the same sum in the same order as ``matrix @ x``.
+
+    Examples
+    --------
+    >>> op = compact_operator(sp.csr_matrix(np.array([[0.0, 2.0, 0.0, 1.0]])))
+    >>> op.columns.tolist(), op.shape
+    ([1, 3], (1, 4))
+    """
+    csr = sp.csr_matrix(matrix)
+    if not csr.has_canonical_format:
+        csr = csr.copy()
+        csr.sum_duplicates()
+    used = np.bincount(csr.indices, minlength=csr.shape[1]) > 0
+    cols = np.flatnonzero(used)
+    remap = (np.cumsum(used) - 1).astype(csr.indices.dtype, copy=False)
+    compact = sp.csr_matrix((csr.data, remap[csr.indices], csr.indptr), shape=(csr.shape[0], cols.size)).tocsc()
+    return CompactOperator(columns=cols, matrix=compact, n_pixels=int(csr.shape[1]))
+
+
+def apply_rows(matrix: sp.spmatrix | CompactOperator, block: np.ndarray) -> np.ndarray:
     """Apply a (row x pixel) operator to a channel block.
 
     Parameters
     ----------
-    matrix : scipy.sparse matrix, shape (n, ny * nx)
+    matrix : scipy.sparse matrix, shape (n, ny * nx), or CompactOperator
+        The operator; a :class:`CompactOperator` (from
+        :func:`compact_operator`) skips the compaction, so build it once
+        when the same operator is applied to many blocks.
     block : ndarray, shape (n_channel, ny, nx)
 
     Returns
@@ -122,52 +178,19 @@ def apply_rows(matrix: sp.csr_matrix, block: np.ndarray) -> np.ndarray:
            [4.]])
     """
     flat = block.reshape(block.shape[0], -1)
-    if sp.issparse(matrix) and matrix.format == "csr" and matrix.shape[1] == flat.shape[1] and matrix.nnz:
-        # Only the pixels some row touches matter: gather those columns, so that the
-        # (pixel, channel) transpose and the float64 copy cover them alone (a fibre bundle
-        # often covers a small part of a large cube), and multiply in CSC form, which
-        # streams the pixels once with the small output in cache.  For canonical CSR
-        # (sorted indices) every output is the same sum in the same order as matrix @ x.
-        cols, compact = _compact_columns(matrix)
-        if cols.size == flat.shape[1]:
-            dense = np.ascontiguousarray(flat.T, dtype=np.float64)
-        else:
-            dense = np.empty((cols.size, flat.shape[0]), dtype=np.float64)
-            dense.T[...] = flat[:, cols]
-        return np.asarray((compact @ dense).T)
-    return np.asarray((matrix @ flat.T.astype(np.float64, copy=False)).T)
-
-
-_COMPACT_CACHE: dict[int, tuple] = {}
-_COMPACT_CACHE_SIZE = 8
-
-
-def _compact_columns(matrix: sp.csr_matrix) -> tuple[np.ndarray, sp.csc_matrix]:
-    """Touched columns of a CSR operator and the operator restricted to them (CSC), cached.
-
-    The cache holds a weak reference to the operator and checks that its
-    arrays and the sum of its values are unchanged, so an operator edited in
-    place is compacted again.
-    """
-    key = id(matrix)
-    stamp = (matrix.shape, matrix.nnz, id(matrix.indices), id(matrix.indptr), id(matrix.data), float(matrix.data.sum()))
-    entry = _COMPACT_CACHE.get(key)
-    if entry is not None and entry[0]() is matrix and entry[1] == stamp:
-        return entry[2], entry[3]
-    used = np.bincount(matrix.indices, minlength=matrix.shape[1]) > 0
-    cols = np.flatnonzero(used)
-    remap = (np.cumsum(used) - 1).astype(matrix.indices.dtype, copy=False)
-    compact = sp.csr_matrix(
-        (matrix.data, remap[matrix.indices], matrix.indptr), shape=(matrix.shape[0], cols.size)
-    ).tocsc()
-    try:
-        ref = weakref.ref(matrix, lambda _ref, k=key: _COMPACT_CACHE.pop(k, None))
-    except TypeError:  # not weak-referenceable: no caching
-        return cols, compact
-    while len(_COMPACT_CACHE) >= _COMPACT_CACHE_SIZE:
-        _COMPACT_CACHE.pop(next(iter(_COMPACT_CACHE)), None)
-    _COMPACT_CACHE[key] = (ref, stamp, cols, compact)
-    return cols, compact
+    op = matrix if isinstance(matrix, CompactOperator) else None
+    if op is None and sp.issparse(matrix) and matrix.shape[1] == flat.shape[1] and matrix.nnz:
+        op = compact_operator(matrix)
+    if op is None:
+        return np.asarray((matrix @ flat.T.astype(np.float64, copy=False)).T)
+    if op.n_pixels != flat.shape[1]:
+        raise ValueError(f"the operator acts on {op.n_pixels} pixels, the block has {flat.shape[1]} per channel")
+    if op.columns.size == flat.shape[1]:
+        dense = np.ascontiguousarray(flat.T, dtype=np.float64)
+    else:
+        dense = np.empty((op.columns.size, flat.shape[0]), dtype=np.float64)
+        dense.T[...] = flat[:, op.columns]
+    return np.asarray((op.matrix @ dense).T)
 
 
 def apply_rows_variance(matrix: sp.csr_matrix, variance_block: np.ndarray) -> np.ndarray:
