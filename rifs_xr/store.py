@@ -230,7 +230,10 @@ def _prepare(part: str, ds: xr.Dataset, block: int, compressors: Any) -> tuple[x
             out[name].attrs = _json_safe(dict(var.attrs))
             continue  # index coordinates are numpy and written whole
         sizes = tuple(int(var.sizes[d]) for d in var.dims)
-        chunks = tuple(min(block, n) if d == "channel" else n for d, n in zip(var.dims, sizes))
+        if name in out.data_vars:
+            chunks = tuple(min(block, n) if d == "channel" else n for d, n in zip(var.dims, sizes))
+        else:  # coordinates (per-channel LSF widths, fibre positions, ...) are small: one chunk, one write
+            chunks = sizes
         chunks = tuple(max(c, 1) for c in chunks)
         data = var.variable
         if data.chunks is not None:
