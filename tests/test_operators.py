@@ -238,3 +238,25 @@ def test_compact_operator_gives_the_full_product_bit_for_bit():
     np.testing.assert_array_equal(apply_rows(matrix, block), full)
     with pytest.raises(ValueError, match="acts on 143 pixels"):
         apply_rows(op, block[:, :5])
+
+
+def test_patches_to_csr_is_canonical_and_equals_a_coo_assembly():
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(8)
+    n, m, ny, nx = 6, 5, 9, 7
+    row0 = rng.integers(-3, ny, n)
+    col0 = rng.integers(-3, nx, n)
+    patches = rng.uniform(0, 1, (n, m, m)) * (rng.uniform(size=(n, m, m)) > 0.3)  # explicit zeros too
+    matrix, inside = patches_to_csr(row0, col0, patches, (ny, nx))
+    fibre, r, c = np.nonzero(patches)
+    rows, cols = row0[fibre] + r, col0[fibre] + c
+    keep = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx)
+    ref = sp.coo_matrix((patches[fibre, r, c][keep], (fibre[keep], rows[keep] * nx + cols[keep])), shape=(n, ny * nx)).tocsr()
+    assert matrix.has_canonical_format
+    check = matrix.copy()
+    check.has_canonical_format = False
+    check.sum_duplicates()  # re-sorting changes nothing
+    np.testing.assert_array_equal(check.indices, matrix.indices)
+    np.testing.assert_array_equal(matrix.toarray(), ref.toarray())
+    np.testing.assert_allclose(inside, np.asarray(ref.sum(axis=1)).ravel(), rtol=1e-15)

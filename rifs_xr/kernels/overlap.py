@@ -199,10 +199,16 @@ def patches_to_csr(
     rows = row0[:, None, None] + np.arange(m)[None, :, None]
     cols = col0[:, None, None] + np.arange(k)[None, None, :]
     valid = (rows >= 0) & (rows < ny) & (cols >= 0) & (cols < nx) & (patches != 0)
-    fibre = np.broadcast_to(np.arange(n)[:, None, None], patches.shape)[valid]
     pixel = (np.broadcast_to(rows, patches.shape) * nx + np.broadcast_to(cols, patches.shape))[valid]
     values = patches[valid]
-    matrix = sp.csr_matrix((values, (fibre, pixel)), shape=(n, ny * nx))
-    matrix.sum_duplicates()
+    # Each patch, read in C order, visits distinct grid pixels in ascending flat index (rows, then
+    # columns, both increasing), so the kept entries already form canonical CSR rows.
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(valid.reshape(n, -1).sum(axis=1), out=indptr[1:])
+    index_dtype = np.int32 if max(ny * nx, int(indptr[-1])) < 2**31 else np.int64
+    matrix = sp.csr_matrix(
+        (values, pixel.astype(index_dtype, copy=False), indptr.astype(index_dtype, copy=False)), shape=(n, ny * nx)
+    )
+    matrix.has_canonical_format = True
     inside = np.asarray(matrix.sum(axis=1)).ravel()
     return matrix, inside
