@@ -162,14 +162,14 @@ def _compute_distributed(client: Any, collections: tuple[Any, ...], show: bool, 
     from distributed import progress as distributed_progress
 
     futures = client.compute(list(collections))
-    _log.info("%s on a distributed client: %d part(s) submitted", description, len(futures))
+    _log.info("%s on a distributed client: %d collection(s) submitted", description, len(futures))
     try:
         if show:
             distributed_progress(futures, notebook=None if "ipykernel" in sys.modules else False)
         done = 0
         for _ in as_completed(futures):
             done += 1
-            _log.info("%s: %d/%d part(s) finished", description, done, len(futures))
+            _log.info("%s: %d/%d collection(s) finished", description, done, len(futures))
         return client.gather(futures)
     except BaseException:
         for future in futures:  # do not leave work running after a failure or an interrupt

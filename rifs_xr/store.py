@@ -13,8 +13,11 @@ How a write goes (:func:`write_observation`):
    encodings, attributes) before the store is touched.
 2. The group's completion mark is set to 0 and its old parts are removed.
 3. Every part is declared with ``Dataset.to_zarr(compute=False,
-   consolidated=False)`` and all parts are then computed *together*, with the
-   active dask scheduler and a progress display
+   consolidated=False)`` from a template whose lazy variables are
+   placeholders (arrays, encodings, attributes, coordinates), and the lazy
+   variables of all parts are then stored *together* with one
+   :func:`dask.array.store` (one graph, optimised once), with the active
+   dask scheduler and a progress display
    (:func:`rifs_xr.progress.compute_with_progress`), so that the stages they
    share (the fibre spectra feed the cube) run once.
 4. The completion mark ``rifs_complete = 1`` is written last.
@@ -38,6 +41,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import dask
+import dask.array as da
 import numpy as np
 import xarray as xr
 import zarr
@@ -253,6 +257,28 @@ def _prepare(part: str, ds: xr.Dataset, block: int, compressors: Any) -> tuple[x
     return out, encoding
 
 
+def _template(ds: xr.Dataset) -> tuple[xr.Dataset, list[str]]:
+    """``ds`` with its dask-backed data variables replaced by cheap placeholders, and their names.
+
+    ``Dataset.to_zarr(compute=False)`` builds (and optimises) the whole upstream graph of every lazy
+    variable it is given; an observation's parts share that graph (the cube is made from the fibre
+    spectra), so the parts are declared from placeholders and the real data is stored in one
+    :func:`dask.array.store` over all parts: one graph, optimised once, computed once.  Small
+    lazy coordinates are computed here.
+    """
+    import dask.array as da
+
+    template = ds.copy()
+    lazy = [name for name in ds.data_vars if dask.is_dask_collection(ds[name].data)]
+    for name in lazy:
+        data = ds[name].data
+        template[name] = ds[name].copy(data=da.zeros(data.shape, dtype=data.dtype, chunks=data.chunks))
+    small = {name: ds[name].compute() for name in ds.coords if dask.is_dask_collection(ds[name].data)}
+    if small:
+        template = template.assign_coords(small)
+    return template, lazy
+
+
 def _check_observation(observation: Any) -> None:
     for name, dims in (("rss", ("fibre", "channel")), ("cube", ("channel", "y", "x"))):
         ds = getattr(observation, name, None)
@@ -416,14 +442,20 @@ def write_observation(
 
     node = _clear_target(store, target, overwrite)
     node.attrs.update({PRODUCT_ATTR: "observation", PARTS_ATTR: ",".join(parts), COMPLETE_ATTR: 0})
-    pending = []
+    sources: list[Any] = []
+    targets: list[Any] = []
     for name, (ds, encoding) in prepared.items():
         sub = f"{target}/{name}" if target else name
-        delayed = ds.to_zarr(
-            store, group=sub, mode="w", consolidated=False, zarr_format=3, encoding=encoding, compute=False
-        )
-        if dask.is_dask_collection(delayed):
-            pending.append(delayed)
+        template, lazy = _template(ds)
+        # declares the arrays (encodings, attributes, dimension names) and writes the in-memory
+        # variables; the lazy ones are written below, all parts in one store
+        template.to_zarr(store, group=sub, mode="w", consolidated=False, zarr_format=3, encoding=encoding, compute=False)
+        for var in lazy:
+            array = zarr.open_array(store, path=f"{sub}/{var}", mode="r+", zarr_format=3)
+            data = ds[var].data
+            sources.append(data if data.dtype == array.dtype else data.astype(array.dtype))
+            targets.append(array)
+    pending = [da.store(sources, targets, lock=False, compute=False)] if sources else []
     if pending:
         where = _group_path(store, target or None)
         try:

@@ -255,7 +255,7 @@ def test_distributed_client_is_used_with_progress(tmp_path, capsys, caplog):
         with caplog.at_level(logging.INFO, logger="rifs_xr.progress"):
             path = write_observation(obs, tmp_path / "dist.zarr", progress=True)
         assert any("distributed client" in r.message for r in caplog.records)
-        assert any("2/2 part(s) finished" in r.message for r in caplog.records)
+        assert any("1/1 collection(s) finished" in r.message for r in caplog.records)  # all parts in one store
         back = open_observation(path)
         np.testing.assert_array_equal(back.cube.flux.values, expected)
     assert active_client() is None
