@@ -1,5 +1,9 @@
 """Figures: IFU designs over moment maps (paper Fig. 2) and ideal vs observed maps (paper Fig. 4).
 
+:func:`plot_moment_comparison` is the one Figure-4 implementation; the survey
+catalogue's :func:`rifs_xr.survey.plot_observation` reduces an observation and
+calls it.
+
 matplotlib is an optional dependency, imported inside the functions.
 """
 
@@ -12,12 +16,8 @@ import xarray as xr
 
 __all__ = ["plot_designs_over_map", "plot_moment_comparison"]
 
-_PANELS = (
-    ("surface_density", r"$\log_{10}\,\Sigma$", "viridis"),
-    ("velocity", r"$\bar v$ [km s$^{-1}$]", "RdBu_r"),
-    ("dispersion", r"$\sigma$ [km s$^{-1}$]", "magma"),
-)
-
+#: Size of the Figure-4 comparison, in inches.
+FIGURE4_SIZE = (8.2, 10.0)
 
 def _extent(ds: xr.Dataset, scale: float = 1.0) -> list[float]:
     x = ds["x"].values * scale
@@ -97,23 +97,31 @@ def plot_moment_comparison(
     footprint_diameter_arcsec: float | None = None,
     title: str | None = None,
     path: str | None = None,
+    fig: Any = None,
+    valid: np.ndarray | None = None,
 ):
     """Ideal vs observed maps of surface density, velocity and dispersion (paper Fig. 4).
 
     Parameters
     ----------
     ideal : xarray.Dataset
-        Moments of the input cube (``x``, ``y`` in kpc).
+        Moments of the input cube (``x``, ``y`` in kpc; surface density per kpc**2).
     observed : xarray.Dataset
-        Moments of the reconstructed cube (``x``, ``y`` in arcsec).
+        Moments of the reconstructed cube (``x``, ``y`` in arcsec; surface
+        density per arcsec**2).
     kpc_per_arcsec : float
         Angular scale at the redshift of the observation (kpc per arcsec);
-        the ideal maps are drawn in arcsec at that redshift.
+        the ideal maps are drawn in arcsec at that redshift (surface density
+        converted to per arcsec**2), with a kpc axis on top.
     footprint_diameter_arcsec : float, optional
-        IFU footprint drawn as a circle on every panel.
+        IFU footprint drawn as a dashed circle on every panel.
     title : str, optional
     path : str, optional
         Write the figure to this PNG file.
+    fig : matplotlib.figure.Figure, optional
+        Figure to draw into (default: a new pyplot figure).
+    valid : ndarray of bool, shape (y, x), optional
+        Observed spaxels to show (others drawn as no data, light grey).
 
     Returns
     -------
@@ -127,47 +135,81 @@ def plot_moment_comparison(
     >>> obs = observe(cube, design="N19", redshift=0.03, seeing=1.5)
     >>> fig = plot_moment_comparison(moments(cube).compute(), obs.moments().compute(), kpc_per_arcsec=0.62,
     ...                              footprint_diameter_arcsec=12.5)
-    >>> len(fig.axes)  # 6 panels and their colour bars
+    >>> len(fig.axes)  # 6 panels and their colour bars (the kpc axes on top are child axes)
     12
     """
-    import matplotlib.pyplot as plt
+    if fig is None:  # through pyplot, so that notebooks show it
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=FIGURE4_SIZE, layout="constrained")
+    import matplotlib
     from matplotlib.patches import Circle
 
-    fig, axes = plt.subplots(3, 2, figsize=(8.0, 10.5))
-    to_arcsec = 1.0 / kpc_per_arcsec
-    half = None
-    if footprint_diameter_arcsec:
-        half = 0.5 * footprint_diameter_arcsec * 1.15
-    for row, (name, label, cmap) in enumerate(_PANELS):
-        vlim = None
-        if name == "velocity":
-            finite = np.abs(np.asarray(observed[name].values))
-            finite = finite[np.isfinite(finite)]
-            v = float(np.nanpercentile(finite, 98)) if finite.size else 1.0
-            vlim = (-v, v)
-        elif name == "dispersion":
-            finite = np.concatenate([np.ravel(ideal[name].values), np.ravel(observed[name].values)])
-            finite = finite[np.isfinite(finite)]
-            if finite.size:
-                vlim = (float(np.nanpercentile(finite, 2)), float(np.nanpercentile(finite, 98)))
-        for col, (ds, scale, label_kind) in enumerate(((ideal, to_arcsec, "ideal"), (observed, 1.0, "observed"))):
-            ax = axes[row, col]
-            unit_label = label if name != "surface_density" else (
-                r"$\log_{10}\,\Sigma$ [M$_\odot$ kpc$^{-2}$]" if col == 0 else r"$\log_{10}\,\Sigma$ [M$_\odot$ arcsec$^{-2}$]"
-            )
-            _panel(ax, ds, name, unit_label, cmap, scale, vlim)
+    scale = float(kpc_per_arcsec)
+    observed = observed.load() if hasattr(observed, "load") else observed
+    ideal = ideal.load() if hasattr(ideal, "load") else ideal
+    obs_maps = {k: np.asarray(observed[k].values, dtype=float) for k in ("surface_density", "velocity", "dispersion")}
+    if valid is not None:
+        for key in obs_maps:
+            obs_maps[key] = np.where(valid, obs_maps[key], np.nan)
+    ideal_maps = {k: np.asarray(ideal[k].values, dtype=float) for k in ("surface_density", "velocity", "dispersion")}
+    ideal_maps["surface_density"] = ideal_maps["surface_density"] * scale**2  # per kpc^2 -> per arcsec^2
+
+    def extent(ds: xr.Dataset, factor: float) -> list[float]:
+        x = np.asarray(ds["x"].values, dtype=float) * factor
+        y = np.asarray(ds["y"].values, dtype=float) * factor
+        dx = abs(x[1] - x[0]) if x.size > 1 else 1.0
+        dy = abs(y[1] - y[0]) if y.size > 1 else 1.0
+        return [x[0] - dx / 2, x[-1] + dx / 2, y[0] - dy / 2, y[-1] + dy / 2]
+
+    ideal_ext = extent(ideal, 1.0 / scale)
+    obs_ext = extent(observed, 1.0)
+
+    def log_sd(a: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(a > 0, np.log10(np.where(a > 0, a, 1.0)), np.nan)
+
+    sd_unit = str(observed["surface_density"].attrs.get("units", "arcsec-2"))
+    rows = [
+        ("surface_density", r"$\log_{10}\,\Sigma$" + f" [{sd_unit}]", "magma", log_sd),
+        ("velocity", r"$\bar v$ [km s$^{-1}$]", "RdBu_r", None),
+        ("dispersion", r"$\sigma$ [km s$^{-1}$]", "viridis", None),
+    ]
+    axes = fig.subplots(3, 2, squeeze=False)
+    for r, (key, label, cmap, transform) in enumerate(rows):
+        a_ideal = transform(ideal_maps[key]) if transform else ideal_maps[key]
+        a_obs = transform(obs_maps[key]) if transform else obs_maps[key]
+        both = np.concatenate([a_ideal[np.isfinite(a_ideal)], a_obs[np.isfinite(a_obs)]])
+        if key == "velocity":
+            lim = float(np.nanpercentile(np.abs(both), 98)) if both.size else 1.0
+            vmin, vmax = -max(lim, 1.0), max(lim, 1.0)
+        elif key == "dispersion":
+            vmin, vmax = 0.0, float(np.nanpercentile(both, 98)) if both.size else 1.0
+        else:
+            ref = a_obs[np.isfinite(a_obs)]
+            ref = ref if ref.size else both
+            vmin, vmax = (float(np.nanpercentile(ref, 2)), float(np.nanpercentile(ref, 99.5))) if ref.size else (0, 1)
+        colours = matplotlib.colormaps[cmap].with_extremes(bad="0.85")  # no data: light grey
+        for c, (data, ext) in enumerate(((a_ideal, ideal_ext), (a_obs, obs_ext))):
+            ax = axes[r][c]
+            image = ax.imshow(data, origin="lower", extent=ext, cmap=colours, vmin=vmin, vmax=vmax,
+                              interpolation="nearest")
+            edge = "w" if (key == "surface_density" and c == 0) else "k"  # visible on the dark outskirts
             if footprint_diameter_arcsec:
-                ax.add_patch(Circle((0, 0), footprint_diameter_arcsec / 2, fill=False, color="k", lw=1.2, ls="--"))
-            if half is not None:
-                ax.set_xlim(-half, half)
-                ax.set_ylim(-half, half)
-            ax.set_xlabel("x [arcsec]")
-            ax.set_ylabel("y [arcsec]")
-            if row == 0:
-                ax.set_title(label_kind)
+                ax.add_patch(Circle((0.0, 0.0), 0.5 * footprint_diameter_arcsec, fill=False, linestyle="--",
+                                    linewidth=1.2, edgecolor=edge))
+            ax.set_aspect("equal")
+            ax.set_xlabel(r"$\Delta x$ [arcsec]")
+            ax.set_ylabel(r"$\Delta y$ [arcsec]")
+            if c == 0:
+                top = ax.secondary_xaxis("top", functions=(lambda v: v * scale, lambda v: v / scale))
+                top.set_xlabel(r"$\Delta x$ [kpc]")
+            if r == 0:
+                ax.set_title("ideal (input cube)" if c == 0 else "observed (reconstructed cube)",
+                             fontsize="medium")
+            fig.colorbar(image, ax=ax, label=label, shrink=0.9)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig

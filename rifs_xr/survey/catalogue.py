@@ -733,10 +733,14 @@ def plot_observation(observation: Any, truth: xr.Dataset, *, kpc_per_arcsec: flo
                      footprint_diameter_arcsec: float, title: str | None = None, fig: Any = None) -> Any:
     """Ideal vs observed moment maps with the footprint (Bottrell & Hani 2022, Figure 4).
 
+    The observation's reconstructed cube is reduced with :func:`rifs_xr.moments`,
+    spaxels without coverage are blanked, and the figure is drawn by
+    :func:`rifs_xr.plotting.plot_moment_comparison`.
+
     Parameters
     ----------
     observation : Observation
-        The observation (its reconstructed cube is reduced with :func:`rifs_xr.moments`).
+        The observation.
     truth : xarray.Dataset
         Ideal moments of the input cube (x, y in kpc).
     kpc_per_arcsec : float
@@ -760,79 +764,17 @@ def plot_observation(observation: Any, truth: xr.Dataset, *, kpc_per_arcsec: flo
     >>> len(fig.axes) >= 6
     True
     """
-    if fig is None:
+    from ..plotting import FIGURE4_SIZE, plot_moment_comparison
+
+    if fig is None:  # not through pyplot: survey and CLI figures are written and dropped
         from matplotlib.figure import Figure
 
-        fig = Figure(figsize=(8.2, 10.0), layout="constrained")
-    import matplotlib
-    from matplotlib.patches import Circle
-
-    scale = float(kpc_per_arcsec)
-    observed = observation.moments().load()
-    ideal = truth.load() if hasattr(truth, "load") else truth
-    valid = _valid_spaxels(observation.cube)
-    obs_maps = {k: np.asarray(observed[k].values, dtype=float) for k in ("surface_density", "velocity", "dispersion")}
-    if valid is not None:
-        for key in obs_maps:
-            obs_maps[key] = np.where(valid, obs_maps[key], np.nan)
-    ideal_maps = {k: np.asarray(ideal[k].values, dtype=float) for k in ("surface_density", "velocity", "dispersion")}
-    ideal_maps["surface_density"] = ideal_maps["surface_density"] * scale**2  # per kpc^2 -> per arcsec^2
-
-    def extent(ds: xr.Dataset, factor: float) -> list[float]:
-        x = np.asarray(ds["x"].values, dtype=float) * factor
-        y = np.asarray(ds["y"].values, dtype=float) * factor
-        dx = abs(x[1] - x[0]) if x.size > 1 else 1.0
-        dy = abs(y[1] - y[0]) if y.size > 1 else 1.0
-        return [x[0] - dx / 2, x[-1] + dx / 2, y[0] - dy / 2, y[-1] + dy / 2]
-
-    ideal_ext = extent(ideal, 1.0 / scale)
-    obs_ext = extent(observed, 1.0)
-
-    def log_sd(a: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(a > 0, np.log10(np.where(a > 0, a, 1.0)), np.nan)
-
-    sd_unit = str(observed["surface_density"].attrs.get("units", "arcsec-2"))
-    rows = [
-        ("surface_density", r"$\log_{10}\,\Sigma$" + f" [{sd_unit}]", "magma", log_sd),
-        ("velocity", r"$\bar v$ [km s$^{-1}$]", "RdBu_r", None),
-        ("dispersion", r"$\sigma$ [km s$^{-1}$]", "viridis", None),
-    ]
-    axes = fig.subplots(3, 2, squeeze=False)
-    for r, (key, label, cmap, transform) in enumerate(rows):
-        a_ideal = transform(ideal_maps[key]) if transform else ideal_maps[key]
-        a_obs = transform(obs_maps[key]) if transform else obs_maps[key]
-        both = np.concatenate([a_ideal[np.isfinite(a_ideal)], a_obs[np.isfinite(a_obs)]])
-        if key == "velocity":
-            lim = float(np.nanpercentile(np.abs(both), 98)) if both.size else 1.0
-            vmin, vmax = -max(lim, 1.0), max(lim, 1.0)
-        elif key == "dispersion":
-            vmin, vmax = 0.0, float(np.nanpercentile(both, 98)) if both.size else 1.0
-        else:
-            ref = a_obs[np.isfinite(a_obs)]
-            ref = ref if ref.size else both
-            vmin, vmax = (float(np.nanpercentile(ref, 2)), float(np.nanpercentile(ref, 99.5))) if ref.size else (0, 1)
-        colours = matplotlib.colormaps[cmap].with_extremes(bad="0.85")  # no data: light grey
-        for c, (data, ext) in enumerate(((a_ideal, ideal_ext), (a_obs, obs_ext))):
-            ax = axes[r][c]
-            image = ax.imshow(data, origin="lower", extent=ext, cmap=colours, vmin=vmin, vmax=vmax,
-                              interpolation="nearest")
-            edge = "w" if (key == "surface_density" and c == 0) else "k"  # visible on the dark outskirts
-            ax.add_patch(Circle((0.0, 0.0), 0.5 * footprint_diameter_arcsec, fill=False, linestyle="--",
-                                linewidth=1.2, edgecolor=edge))
-            ax.set_aspect("equal")
-            ax.set_xlabel(r"$\Delta x$ [arcsec]")
-            ax.set_ylabel(r"$\Delta y$ [arcsec]")
-            if c == 0:
-                top = ax.secondary_xaxis("top", functions=(lambda v: v * scale, lambda v: v / scale))
-                top.set_xlabel(r"$\Delta x$ [kpc]")
-            if r == 0:
-                ax.set_title("ideal (input cube)" if c == 0 else "observed (reconstructed cube)",
-                             fontsize="medium")
-            fig.colorbar(image, ax=ax, label=label, shrink=0.9)
-    if title:
-        fig.suptitle(title)
-    return fig
+        fig = Figure(figsize=FIGURE4_SIZE, layout="constrained")
+    return plot_moment_comparison(
+        truth, observation.moments(), kpc_per_arcsec=kpc_per_arcsec,
+        footprint_diameter_arcsec=footprint_diameter_arcsec, title=title, fig=fig,
+        valid=_valid_spaxels(observation.cube),
+    )
 
 
 # ----------------------------------------------------------------------------
