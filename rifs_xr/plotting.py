@@ -19,19 +19,26 @@ __all__ = ["plot_designs_over_map", "plot_moment_comparison"]
 #: Size of the Figure-4 comparison, in inches.
 FIGURE4_SIZE = (8.2, 10.0)
 
+
 def _extent(ds: xr.Dataset, scale: float = 1.0) -> list[float]:
-    x = ds["x"].values * scale
-    y = ds["y"].values * scale
-    dx = (x[1] - x[0]) if x.size > 1 else 1.0
-    dy = (y[1] - y[0]) if y.size > 1 else 1.0
+    """imshow extent of a map with pixel-centre coordinates ``x``, ``y`` (times ``scale``)."""
+    x = np.asarray(ds["x"].values, dtype=float) * scale
+    y = np.asarray(ds["y"].values, dtype=float) * scale
+    dx = abs(x[1] - x[0]) if x.size > 1 else 1.0
+    dy = abs(y[1] - y[0]) if y.size > 1 else 1.0
     return [x[0] - dx / 2, x[-1] + dx / 2, y[0] - dy / 2, y[-1] + dy / 2]
+
+
+def _log10_positive(values: np.ndarray) -> np.ndarray:
+    """log10 where positive, NaN elsewhere (surface-density maps)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(values > 0, np.log10(np.where(values > 0, values, 1.0)), np.nan)
 
 
 def _panel(ax, ds: xr.Dataset, name: str, label: str, cmap: str, scale: float, vlim=None):
     data = np.asarray(ds[name].values, float)
     if name == "surface_density":
-        with np.errstate(divide="ignore", invalid="ignore"):
-            data = np.where(data > 0, np.log10(data), np.nan)
+        data = _log10_positive(data)
     kw: dict[str, Any] = {"origin": "lower", "extent": _extent(ds, scale), "cmap": cmap, "interpolation": "nearest"}
     if vlim is not None:
         kw.update(vmin=vlim[0], vmax=vlim[1])
@@ -155,23 +162,12 @@ def plot_moment_comparison(
     ideal_maps = {k: np.asarray(ideal[k].values, dtype=float) for k in ("surface_density", "velocity", "dispersion")}
     ideal_maps["surface_density"] = ideal_maps["surface_density"] * scale**2  # per kpc^2 -> per arcsec^2
 
-    def extent(ds: xr.Dataset, factor: float) -> list[float]:
-        x = np.asarray(ds["x"].values, dtype=float) * factor
-        y = np.asarray(ds["y"].values, dtype=float) * factor
-        dx = abs(x[1] - x[0]) if x.size > 1 else 1.0
-        dy = abs(y[1] - y[0]) if y.size > 1 else 1.0
-        return [x[0] - dx / 2, x[-1] + dx / 2, y[0] - dy / 2, y[-1] + dy / 2]
-
-    ideal_ext = extent(ideal, 1.0 / scale)
-    obs_ext = extent(observed, 1.0)
-
-    def log_sd(a: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(a > 0, np.log10(np.where(a > 0, a, 1.0)), np.nan)
+    ideal_ext = _extent(ideal, 1.0 / scale)
+    obs_ext = _extent(observed, 1.0)
 
     sd_unit = str(observed["surface_density"].attrs.get("units", "arcsec-2"))
     rows = [
-        ("surface_density", r"$\log_{10}\,\Sigma$" + f" [{sd_unit}]", "magma", log_sd),
+        ("surface_density", r"$\log_{10}\,\Sigma$" + f" [{sd_unit}]", "magma", _log10_positive),
         ("velocity", r"$\bar v$ [km s$^{-1}$]", "RdBu_r", None),
         ("dispersion", r"$\sigma$ [km s$^{-1}$]", "viridis", None),
     ]

@@ -266,8 +266,6 @@ def _template(ds: xr.Dataset) -> tuple[xr.Dataset, list[str]]:
     :func:`dask.array.store` over all parts: one graph, optimised once, computed once.  Small
     lazy coordinates are computed here.
     """
-    import dask.array as da
-
     template = ds.copy()
     lazy = [name for name in ds.data_vars if dask.is_dask_collection(ds[name].data)]
     for name in lazy:
