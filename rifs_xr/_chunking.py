@@ -32,8 +32,11 @@ __all__ = [
     "channel_block_size",
     "resolve_channel_chunks",
     "aligned_channel_block",
+    "regular_chunks",
+    "balanced_block",
     "split_for_threads",
     "merge_short_chunks",
+    "merge_chunks_upto",
     "rechunk",
     "numpy_to_dask",
 ]
@@ -152,18 +155,37 @@ def channel_block_size(
     return max(1, min(int(n_channel), int(math.floor(budget / plane))))
 
 
+def balanced_block(n: int, budget: int) -> int:
+    """The length of as few equal blocks of at most ``budget`` items as cover ``n``: ``ceil(n / ceil(n / budget))``.
+
+    Examples
+    --------
+    >>> balanced_block(250, 186), balanced_block(3000, 64), balanced_block(5, 10)
+    (125, 64, 5)
+    """
+    n, budget = int(n), max(1, int(budget))
+    return max(1, math.ceil(n / math.ceil(n / budget))) if n else 1
+
+
 def resolve_channel_chunks(
     chunks: int | None, n_channel: int, ny: int, nx: int, itemsize: int, *, block_bytes: int | None = None
 ) -> int:
-    """Channels per chunk: ``chunks`` when given (validated), else from the memory budget.
+    """Channels per chunk: ``chunks`` when given (validated), else from the memory budget, balanced.
+
+    From the budget, the blocks are as many as the budget needs and of equal
+    length (``ceil(n / ceil(n / budget))``): 250 channels at a budget of
+    186 make two blocks of 125, not 186 + 64, so that two threads share the
+    work evenly.
 
     Examples
     --------
     >>> resolve_channel_chunks(None, 3000, 512, 512, 4), resolve_channel_chunks(10, 5, 4, 4, 8)
     (64, 5)
+    >>> resolve_channel_chunks(None, 250, 300, 300, 4)  # budget 186 channels: two blocks of 125
+    125
     """
     if chunks is None:
-        return channel_block_size(n_channel, ny, nx, itemsize, block_bytes=block_bytes)
+        return balanced_block(n_channel, channel_block_size(n_channel, ny, nx, itemsize, block_bytes=block_bytes))
     size = positive_int("chunks", chunks)
     return min(size, int(n_channel))
 
@@ -258,10 +280,23 @@ def aligned_channel_block(stored: Sequence[int], budget_channels: int) -> int:
     """
     stored = tuple(int(c) for c in stored)
     total = sum(stored)
-    depth = stored[0]
-    if len(stored) == 1 or any(c != depth for c in stored[:-1]) or stored[-1] > depth:
+    if not regular_chunks(stored):
         return min(int(budget_channels), total)
+    depth = stored[0]
     return min(total, depth * max(1, int(budget_channels) // depth))
+
+
+def regular_chunks(stored: Sequence[int]) -> bool:
+    """Whether a chunking is regular: more than one chunk, all of one depth but a shorter (or equal) last one.
+
+    Examples
+    --------
+    >>> regular_chunks((100, 100, 50)), regular_chunks((350,)), regular_chunks((5, 7, 3))
+    (True, False, False)
+    """
+    stored = tuple(int(c) for c in stored)
+    depth = stored[0]
+    return len(stored) > 1 and all(c == depth for c in stored[:-1]) and stored[-1] <= depth
 
 
 def split_for_threads(n: int, size: int, *, minimum: int = 64) -> int:
@@ -301,3 +336,25 @@ def merge_short_chunks(chunks: tuple[int, ...], minimum: int) -> tuple[int, ...]
         last = merged.pop()
         merged[-1] += last
     return tuple(merged)
+
+
+def merge_chunks_upto(chunks: tuple[int, ...], limit: int) -> tuple[int, ...]:
+    """Merge neighbouring chunks while the merged chunk stays within ``limit`` elements (boundaries kept).
+
+    A coarsening of ``chunks`` (every new boundary is an old one), so a
+    :func:`dask.array.rechunk` to it only concatenates neighbours; a chunk
+    already longer than ``limit`` stays as it is.
+
+    Examples
+    --------
+    >>> merge_chunks_upto((20, 20, 20, 50, 10, 10), 60)
+    (60, 60, 10)
+    """
+    merged: list[int] = []
+    for size in chunks:
+        if merged and merged[-1] + size <= limit:
+            merged[-1] += size
+        else:
+            merged.append(size)
+    return tuple(merged)
+

@@ -23,7 +23,7 @@ import xarray as xr
 
 from . import __version__
 from ._conventions import ivar_from_variance, output_dtype, stage_attrs, variance_from_ivar
-from ._plumbing import planes_to_rows
+from ._plumbing import merge_chunks_upto, planes_to_rows, rechunk
 from ._validate import one_of
 from .errors import GeometryError, ValidationError
 from .conditions import as_effects, exposure_index, exposure_operators, refracted_positions
@@ -175,9 +175,8 @@ def observe_fibres(
     overlap: str = "exact",
     outside: str = "raise",
     seed: Any = None,
-    seeing_tolerance: float = 0.01,
-    operator: FibreOperator | None = None,
-    refraction: Any = None, exposure_conditions: Any = None,
+    seeing_tolerance: float = 0.01, operator: FibreOperator | None = None, refraction: Any = None,
+    exposure_conditions: Any = None,
 ) -> xr.Dataset:
     """Integrate a cube through the fibres of a design: the row-stacked spectra.
 
@@ -257,7 +256,7 @@ def observe_fibres(
     if psf is not None:  # "auto" (None): wavelength dependent on wavelength cubes only
         psf = psf.resolved(cube.attrs.get("channel_type"))
     if refraction is not None or getattr(exposure_conditions, "seeing_fwhm_arcsec", None) is not None:
-        apply, lost, coverage, seeing_mode = _exposure_apply(
+        apply, lost, coverage, seeing_mode, n_blocks = _exposure_apply(
             cube, table, (shape, scale, method, policy), psf, refraction, exposure_conditions, seeing_tolerance, operator)
     elif psf is not None and psf.wavelength_dependent:
         if operator is not None:
@@ -269,7 +268,7 @@ def observe_fibres(
             *_fibre_pixels(table, shape, scale), shape, pixel_scale_arcsec=scale, seeing=psf, method=method
         )
         lost = _check_outside(family.coverage, table, policy)
-        apply = _varying_apply(cube, family, psf, seeing_tolerance)
+        apply, n_blocks = _varying_apply(cube, family, psf, seeing_tolerance)
         coverage, seeing_mode = family.coverage, "fused per channel block"
     else:
         if operator is None:
@@ -279,9 +278,10 @@ def observe_fibres(
         else:
             _check_operator(operator, shape, scale, table.sizes["fibre"], method, psf is not None)
         lost = _check_outside(operator.coverage, table, policy)
-        apply = _static_apply(operator)
+        apply, n_blocks = _static_apply(operator), 1
         coverage, seeing_mode = operator.coverage, ("fused" if psf is not None else "none")
-    attrs = {"input_pixel_scale_arcsec": scale, "overlap": method, "outside_policy": policy, "seeing": seeing_mode}
+    attrs = {"input_pixel_scale_arcsec": scale, "overlap": method, "outside_policy": policy, "seeing": seeing_mode,
+             "fibre_operator_blocks": int(n_blocks)}
     rss = _rss_dataset(cube, design, table, _fibre_data(cube, apply, lost), coverage, attrs, placement, psf, seed)
     return _with_effects(rss, refraction, exposure_conditions)
 
@@ -297,8 +297,9 @@ def _with_effects(rss: xr.Dataset, refraction: Any, conditions: Any) -> xr.Datas
 def _exposure_apply(
     cube: xr.Dataset, table: xr.Dataset, geometry: tuple, psf: Any, refraction: Any, conditions: Any,
     seeing_tolerance: float, operator: Any,
-) -> tuple[Any, np.ndarray, np.ndarray, str]:
-    """``apply``, lost fibres, coverage and the seeing mode under refraction or per-exposure seeing (:mod:`rifs_xr.conditions`).
+) -> tuple[Any, np.ndarray, np.ndarray, str, int]:
+    """``apply``, lost fibres, coverage, the seeing mode and the number of operator blocks under refraction or
+    per-exposure seeing (:mod:`rifs_xr.conditions`).
 
     One operator for the whole cube when nothing varies with channel (applied
     as a static operator), else one per block, the memory chunks cut at the
@@ -314,7 +315,7 @@ def _exposure_apply(
     lost = _check_outside(family.coverage, table, policy)
     mode = "fused per exposure and channel block" if any(s is not None for s in family.seeings) else "none"
     if family.n_block == 1:
-        return _static_apply(family.operator(0)), lost, family.coverage, mode
+        return _static_apply(family.operator(0)), lost, family.coverage, mode, 1
     flux = cube["flux"]
     starts = np.flatnonzero(np.diff(block_of, prepend=-1))
     blocks = [slice(int(a), int(b)) for a, b in zip(starts, list(starts[1:]) + [block_of.size])]
@@ -323,9 +324,9 @@ def _exposure_apply(
 
     def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
         kernel = family.apply_variance if square else family.apply
-        return planes_to_rows(kernel, data.chunk({"channel": chunks}), index, row_dim="fibre", n_rows=family.n_fibre)
+        return planes_to_rows(kernel, _channel_chunks(data, chunks), index, row_dim="fibre", n_rows=family.n_fibre)
 
-    return apply, lost, family.coverage, mode
+    return apply, lost, family.coverage, mode, family.n_block
 
 
 def _check_operator(op: Any, shape: tuple[int, int], scale: float, n_fibre: int, method: str, fused: bool) -> None:
@@ -358,8 +359,8 @@ def _static_apply(operator: FibreOperator) -> Any:
     return apply
 
 
-def _varying_apply(cube: xr.Dataset, family: SeeingBlockOperators, psf: Any, seeing_tolerance: float) -> Any:
-    """``apply(data, square=False)`` under wavelength-dependent seeing: one operator per seeing block.
+def _varying_apply(cube: xr.Dataset, family: SeeingBlockOperators, psf: Any, seeing_tolerance: float) -> tuple[Any, int]:
+    """``apply(data, square=False)`` under wavelength-dependent seeing, one operator per seeing block; the block count.
 
     The memory chunks are cut at the seeing-block edges and every channel
     carries its seeing block's mean wavelength, so the kernel of a chunk does
@@ -379,16 +380,39 @@ def _varying_apply(cube: xr.Dataset, family: SeeingBlockOperators, psf: Any, see
 
     def apply(data: xr.DataArray, *, square: bool = False) -> xr.DataArray:
         kernel = family.apply_variance if square else family.apply
-        return planes_to_rows(kernel, data.chunk({"channel": chunks}), wave, row_dim="fibre", n_rows=family.n_fibre)
+        return planes_to_rows(kernel, _channel_chunks(data, chunks), wave, row_dim="fibre", n_rows=family.n_fibre)
 
-    return apply
+    return apply, len(blocks)
+
+
+def _channel_chunks(data: xr.DataArray, chunks: Any) -> xr.DataArray:
+    """``data`` chunked along ``channel`` (a dask-backed array through :func:`~rifs_xr._plumbing.rechunk`)."""
+    if not hasattr(data.data, "dask"):
+        return data.chunk({"channel": chunks})
+    return data.copy(data=rechunk(data.data, {data.get_axis_num("channel"): chunks}))
+
+
+def _input_blocks(rows: xr.DataArray, cube: xr.Dataset) -> xr.DataArray:
+    """Fibre rows cut into blocks finer than the input's (seeing or refraction blocks) merged back up to its blocks.
+
+    The RSS is small (fibres x channels), so neighbouring blocks are merged
+    (:func:`~rifs_xr._plumbing.merge_chunks_upto`, the input's block length
+    as the limit): every later stage (LSF, noise, reconstruction) then runs
+    one task per input block, not one per operator block -- under refraction
+    tens of 16-20-channel blocks in the blue.  Results do not change (every
+    stage is per channel).
+    """
+    if not hasattr(rows.data, "dask") or cube["flux"].chunks is None:
+        return rows
+    merged = merge_chunks_upto(rows.chunks[1], max(cube["flux"].chunks[0]))
+    return rows if merged == rows.chunks[1] else rows.copy(data=rechunk(rows.data, {1: merged}))
 
 
 def _fibre_data(cube: xr.Dataset, apply: Any, lost: np.ndarray) -> dict[str, Any]:
     """``flux`` (+ ``ivar``, ``mask``) of the fibres, ``(fibre, channel)``, in the input's float dtype."""
     flux = cube["flux"]
     out_dtype = output_dtype(flux.dtype)
-    fibre_flux = apply(flux).transpose("fibre", "channel")
+    fibre_flux = _input_blocks(apply(flux).transpose("fibre", "channel"), cube)
     if np.any(lost):
         fibre_flux = fibre_flux.where(~xr.DataArray(lost, dims="fibre"))
     data_vars: dict[str, Any] = {"flux": fibre_flux.astype(out_dtype)}
@@ -398,13 +422,13 @@ def _fibre_data(cube: xr.Dataset, apply: Any, lost: np.ndarray) -> dict[str, Any
     elif "ivar" in cube:
         variance = variance_from_ivar(cube["ivar"])
     if variance is not None:
-        fibre_var = apply(variance, square=True).transpose("fibre", "channel")
+        fibre_var = _input_blocks(apply(variance, square=True).transpose("fibre", "channel"), cube)
         ivar = ivar_from_variance(fibre_var)
         if np.any(lost):
             ivar = ivar.where(~xr.DataArray(lost, dims="fibre"), 0.0)
         data_vars["ivar"] = ivar.astype(out_dtype)
     if "mask" in cube:
-        touched = apply(cube["mask"].astype(np.float64)).transpose("fibre", "channel")
+        touched = _input_blocks(apply(cube["mask"].astype(np.float64)).transpose("fibre", "channel"), cube)
         data_vars["mask"] = touched > 0
     return data_vars
 

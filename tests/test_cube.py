@@ -150,8 +150,8 @@ def test_default_chunks_from_memory_budget():
     plane = NY * NX * 8
     ds = open_array(block_bytes=3 * plane + 1)
     assert ds.flux.data.chunks[0] == (3, 3, 1)
-    ds32 = open_array(cube_data(dtype="f4"), block_bytes=3 * plane)  # float32: 6 planes fit
-    assert ds32.flux.data.chunks[0] == (6, 1) and ds32.flux.dtype == np.float32
+    ds32 = open_array(cube_data(dtype="f4"), block_bytes=3 * plane)  # float32: 6 planes fit; 2 blocks needed
+    assert ds32.flux.data.chunks[0] == (4, 3) and ds32.flux.dtype == np.float32  # of equal length, not (6, 1)
 
 
 def test_variance_and_ivar_variables():

@@ -325,6 +325,26 @@ def test_velocity_store_is_refused_before_writing(tmp_path):
         run_survey(plan, store, galaxies=[galaxy], client="synchronous", progress=False, manga_fits=3)
 
 
+def test_noise_free_store_is_refused_before_writing(tmp_path):
+    """A survey without noise has no ivar: export and run_survey(manga_fits=) refuse it before writing a file."""
+    wave = manga_wavelengths()[1000:1040]
+    yy, xx = np.mgrid[:24, :24]
+    image = np.exp(-((xx - 11.5) ** 2 + (yy - 11.5) ** 2) / 30.0)
+    cube = rifs_xr.open_cube(image[None] * np.ones(wave.size)[:, None, None], channel=wave, channel_units="Angstrom",
+                             pixel_scale_kpc=0.5, frame="observed", redshift=Z, attrs={"galaxy_id": "q"})
+    plan = plan_survey([{"galaxy_id": "q", "r_eff_kpc": 2.0}], seed=1).iloc[:1]
+    plan["redshift"], plan["design"] = Z, "N19"
+    store = str(tmp_path / "q.zarr")
+    assert quiet(run_survey, plan, store, galaxies={"q": cube}, client="synchronous", progress=False).ok
+    with pytest.raises(ValidationError, match="no ivar"):
+        export_manga(store, tmp_path / "out")
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.fits*"))
+    with pytest.raises(ValidationError, match="manga_fits needs noise"):
+        run_survey(plan, str(tmp_path / "r.zarr"), galaxies={"q": cube}, client="synchronous", progress=False,
+                   manga_fits=tmp_path / "redux")
+    assert not (tmp_path / "r.zarr").exists() and not (tmp_path / "redux").exists()
+
+
 def test_identifiers_are_unique_and_deterministic():
     rows = [{"galaxy_id": f"g{k}", "r_eff_kpc": 3.0} for k in range(40)]
     plan = plan_survey(rows, seed=2)

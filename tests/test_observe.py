@@ -184,13 +184,14 @@ def test_wavelength_dependent_seeing_builds_per_block_operators():
     central = rss.flux.values[0]  # one fibre centred on the point source
     # redder channels have better seeing: the fibre gathers more of the point source
     assert np.all(np.diff(central) >= 0) and central[-1] > 1.1 * central[0]
-    assert rss.flux.chunks[1] != (5, 5, 2)  # split further where the FWHM changes by more than 2%
+    assert rss.attrs["fibre_operator_blocks"] > 3  # split further than the 3 memory chunks where the FWHM changes by > 2%
+    assert rss.flux.chunks[1] == (5, 5, 2)  # the operator blocks' rows merged back to the input's chunks
     # each channel equals a constant-seeing operator at its block's mean wavelength, within the tolerance
     red = rifs_xr.observe_fibres(cube.isel(channel=[11]), design, redshift=Z, seeing=Seeing(fwhm_arcsec=seeing.fwhm_at(9000.0), wavelength_dependent=False))
     assert abs(central[-1] / red.flux.values[0, 0] - 1) < 0.02
     # tolerance 0: one operator per channel, exact
     exact = rifs_xr.observe_fibres(cube, design, redshift=Z, seeing=seeing, seeing_tolerance=0)
-    assert exact.flux.chunks[1] == (1,) * 12
+    assert exact.attrs["fibre_operator_blocks"] == 12
     np.testing.assert_allclose(exact.flux.values[0, -1], red.flux.values[0, 0], rtol=1e-12)
 
 

@@ -180,7 +180,7 @@ def test_wavelength_dependent_seeing_streams_with_operators_built_in_the_tasks(t
                             pixel_scale_arcsec=scale, kernel=seeing.kernel(scale, wavelength_angstrom=5400.0)).matrix
         operator_bytes = op.data.nbytes + op.indices.nbytes + op.indptr.nbytes
         graph = dict(obs.rss.flux.data.__dask_graph__())
-        n_blocks = len(obs.rss.flux.chunks[1])
+        n_blocks = obs.rss.attrs["fibre_operator_blocks"]
         assert n_blocks >= 5
         assert len(cloudpickle.dumps(graph)) < operator_bytes, "an operator travels in the graph"
         path = write_observation(obs, tmp_path / f"wave_{chunks}.zarr", progress=False)

@@ -153,6 +153,8 @@ def test_dar_is_chunk_invariant_and_refuses_velocity_cubes():
     np.testing.assert_array_equal(a.rss.flux.values, b.rss.flux.values)
     np.testing.assert_allclose(a.cube.flux.values, b.cube.flux.values, rtol=1e-12, atol=1e-15)
     assert a.cube.attrs["refraction_exposure_airmass"] == pytest.approx([1.3, 1.4, 1.5])
+    # the operator blocks (finer than the input's 7-channel chunks) are merged back: the later stages run per input block
+    assert max(a.rss.flux.chunks[1]) <= 7 and len(a.rss.flux.chunks[1]) <= 2 * len(cube.flux.chunks[0])
     # a finer tolerance changes the fibre fluxes by little (the block approximation converges)
     fine = rifs_xr.observe(other, design="N19", redshift=Z, seeing=1.5, lsf=None,
                            refraction=Refraction(airmass=[1.3, 1.4, 1.5], parallactic_angle_deg=[-30.0, 0.0, 30.0],

@@ -53,7 +53,9 @@ import numpy as np
 import xarray as xr
 
 from .._conventions import uniform_spacing
-from .._plumbing import aligned_channel_block, channel_block_size, numpy_to_dask, rechunk, resolve_channel_chunks
+from .._plumbing import (
+    aligned_channel_block, channel_block_size, numpy_to_dask, rechunk, regular_chunks, resolve_channel_chunks,
+)
 from .._validate import one_of, positive
 from ..errors import InputFormatError, UnitsError, ValidationError
 from ..photometry import check_frame, parse_flux_units
@@ -233,8 +235,9 @@ def _build(
     if block_bytes is not None:  # validate the budget even when chunks= decides the size
         channel_block_size(shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
     size = resolve_channel_chunks(chunks, shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
-    if chunks is None and isinstance(flux, da.Array):  # whole stored chunks per block: each decoded once
-        size = aligned_channel_block(flux.chunks[0], size)
+    if chunks is None and isinstance(flux, da.Array) and regular_chunks(flux.chunks[0]):  # whole stored chunks per
+        budget = channel_block_size(shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)  # block
+        size = aligned_channel_block(flux.chunks[0], budget)  # each decoded once
     var_attrs = var_attrs or {}
 
     def prepare(name: str, array: Any, is_variance: bool) -> da.Array:

@@ -25,6 +25,7 @@ with its fields).
 
 from __future__ import annotations
 
+import threading
 import uuid
 from dataclasses import dataclass, field
 from typing import Any
@@ -44,6 +45,18 @@ from ..kernels.reconstruction import (
     shepard_patch_weights,
 )
 from .storage import read_operator, write_operator
+
+# scratch buffers of the per-channel-position reconstruction, one set per worker thread: a task's sub-blocks and the
+# tasks after it on the same thread reuse them (no page faults of fresh buffers per task)
+_SCRATCH = threading.local()
+
+
+def _thread_scratch() -> dict:
+    work = getattr(_SCRATCH, "work", None)
+    if work is None:
+        work = _SCRATCH.work = {}
+    return work
+
 
 __all__ = [
     "ReconstructionOperator",
@@ -332,7 +345,7 @@ class VaryingReconstructionOperator:
         dtype, out_flux, out_ivar, out_mask = _empty_products(flux, self.grid, dtype)
         ny, nx = self.grid
         nc = flux.shape[0]
-        work: dict = {}  # buffers shared by the sub-blocks of this task (no page faults of fresh arrays)
+        work = _thread_scratch()  # buffers shared by the sub-blocks and tasks on this thread
         for start in range(0, nc, self.sub):
             sl = slice(start, min(start + self.sub, nc))
             xb, yb = x[sl], y[sl]

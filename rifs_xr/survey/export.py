@@ -76,7 +76,7 @@ from .inputs import load_source, rotate_cube
 from .options import ObservingOptions
 from .run import observe_row
 from ..io.storage import StoreLocation
-from .store import node_attrs, obs_group, read_plan, require_survey_store, row_status
+from .store import node_attrs, node_json, obs_group, read_plan, require_survey_store, row_status
 
 __all__ = ["DEFAULT_DRPVER", "ExportResult", "manga_identifiers", "drpall_table", "point_source_psf",
            "intrinsic_product", "export_observation", "export_manga"]
@@ -474,6 +474,12 @@ def _selected_rows(path: str, plan: pd.DataFrame, obs_ids: Any) -> tuple[list[di
                 f"observation {row['obs_id']!r} is a {cube_attrs.get('channel_type')!r} cube; MaNGA files hold"
                 " wavelength cubes: survey spectra (wavelength input cubes, e.g. rifs_xr.spectra.synthesize_spectra)"
             )
+        if node_json(path, f"{obs_group(str(row['obs_id']))}/rss/ivar") is None:
+            raise ValidationError(
+                f"observation {row['obs_id']!r} has no ivar (surveyed with noise=None): MaNGA files carry IVAR and"
+                " the DAP fits with it (and the CORREL tables come from it); survey again with noise"
+                " (ObservingOptions(noise=Noise(...)) or noise={kind = \"photon\", ...})"
+            )
         todo.append(row)
     return todo, skipped
 
@@ -524,7 +530,8 @@ def export_manga(store: Any, directory: Any, *, drpver: str = DEFAULT_DRPVER, ob
     Raises
     ------
     ValidationError
-        Unknown obs_ids, or observations that are not wavelength cubes -- before anything is written.
+        Unknown obs_ids, observations that are not wavelength cubes, or observations without ivar (a
+        survey with ``noise=None``) -- before anything is written.
     StoreError
         Not a survey store.
     """

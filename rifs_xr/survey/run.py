@@ -521,7 +521,7 @@ def run_survey(
     threads_per_worker = positive_int("threads_per_worker", threads_per_worker)
     check_client(client)
     _check_config(config)
-    manga_dir, options = _manga_directory(path, manga_fits), drp_ready_options(options, plan, loc, overwrite, manga_fits)
+    manga_dir, options = _manga_directory(path, manga_fits, options), drp_ready_options(options, plan, loc, overwrite, manga_fits)
     reporter = ProgressReporter(len(plan), 0, progress)
     inputs = prepare_inputs(galaxies, plan)
     mode = check_store(loc, plan, options=options, overwrite=overwrite)
@@ -550,10 +550,15 @@ def _check_config(config: Any) -> None:
         raise ValidationError(f"config must be a SurveyConfig or None, got {type(config).__name__}")
 
 
-def _manga_directory(path: str, manga_fits: Any) -> str | None:
+def _manga_directory(path: str, manga_fits: Any, options: ObservingOptions) -> str | None:
     """Where run_survey(manga_fits=...) exports to (None: no export), validated before anything is written."""
     if manga_fits is None or manga_fits is False:
         return None
+    if options.noise is None:
+        raise ValidationError(
+            "manga_fits needs noise: MaNGA files carry IVAR and the DAP fits with it, and the survey's options"
+            " have noise=None; give ObservingOptions(noise=Noise(...)) or noise={kind = \"photon\", ...}"
+        )
     if manga_fits is True:
         if is_url(path):
             raise ValidationError(f"manga_fits=True exports next to the store, which is a URL ({path!r}):"
