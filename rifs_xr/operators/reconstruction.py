@@ -47,7 +47,7 @@ from ..kernels.reconstruction import (
 from .storage import read_operator, write_operator
 
 # scratch buffers of the per-channel-position reconstruction, one set per worker thread: a task's sub-blocks and the
-# tasks after it on the same thread reuse them (no page faults of fresh buffers per task)
+# tasks after it on the same thread reuse them (no page faults of fresh buffers per task; ~20 MiB, kept per thread)
 _SCRATCH = threading.local()
 
 
