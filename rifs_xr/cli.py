@@ -78,6 +78,16 @@ def _usage(message: str, ctx: click.Context | None = None) -> click.UsageError:
     return click.UsageError(message, ctx or click.get_current_context(silent=True))
 
 
+def _save_plot(make_figure: Any, png: str, dpi: int) -> None:
+    """Make a figure (a RifsError becomes a usage error), save it to ``png`` and say so."""
+    try:
+        fig = make_figure()
+    except RifsError as exc:
+        raise _usage(str(exc)) from None
+    fig.savefig(png, dpi=dpi)
+    click.echo(f"wrote {png}")
+
+
 @click.group(name="rifs", context_settings=CONTEXT)
 @click.version_option(__version__, "--version", prog_name="rifs")
 def main() -> None:
@@ -448,12 +458,7 @@ def show(store: str, obs_id: str | None, png: str | None, dpi: int, show_config:
     if png is None:
         raise click.BadParameter("give --png FILE to plot an observation", param_hint="--png")
     cat = _open_catalogue(store, storage_options=storage_options)
-    try:
-        fig = cat.plot(obs_id)
-    except RifsError as exc:
-        raise _usage(str(exc)) from None
-    fig.savefig(png, dpi=dpi)
-    click.echo(f"wrote {png}")
+    _save_plot(lambda: cat.plot(obs_id), png, dpi)
 
 
 @main.command(context_settings=CONTEXT)
@@ -513,11 +518,9 @@ def designs(names: tuple[str, ...], png: str | None, instrument_files: tuple[str
                            f"{r['core_diameter_arcsec']:>6.3f} {r['pitch_arcsec'] or 0:>7.3f} "
                            f"{r['footprint_diameter_arcsec']:>10.2f}")
             return
-        fig = plot_designs(names or None, ncols=ncols)
     except RifsError as exc:
         raise _usage(str(exc)) from None
-    fig.savefig(png, dpi=dpi)
-    click.echo(f"wrote {png}")
+    _save_plot(lambda: plot_designs(names or None, ncols=ncols), png, dpi)
 
 
 @main.command(context_settings=CONTEXT)

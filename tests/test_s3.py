@@ -187,23 +187,29 @@ def _lock_body(loc) -> dict:
     return json.loads(loc.read_bytes(LOCK_FILE))
 
 
-def test_two_writers_exactly_one_takes_the_lock_object(s3):
-    loc = locate(f"s3://{BUCKET}/two-writers.zarr")
+def _race_for_the_lock(loc) -> list:
+    """Two threads call acquire_lock at once; what each got (a Lease or the StoreError)."""
     barrier = threading.Barrier(2)
     outcome: list = []
 
-    def writer() -> None:
+    def contender() -> None:
         barrier.wait()
         try:
             outcome.append(acquire_lock(loc, lease_s=30))
         except StoreError as exc:
             outcome.append(exc)
 
-    threads = [threading.Thread(target=writer) for _ in range(2)]
+    threads = [threading.Thread(target=contender) for _ in range(2)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
+    return outcome
+
+
+def test_two_writers_exactly_one_takes_the_lock_object(s3):
+    loc = locate(f"s3://{BUCKET}/two-writers.zarr")
+    outcome = _race_for_the_lock(loc)
     leases = [o for o in outcome if isinstance(o, Lease)]
     refusals = [o for o in outcome if isinstance(o, StoreError)]
     assert len(leases) == 1 and len(refusals) == 1, outcome
@@ -229,21 +235,7 @@ def test_a_stale_lease_is_taken_over_by_exactly_one_and_a_live_one_is_not(s3):
     assert _lock_body(loc)["token"] == "theirs"
 
     loc.put(LOCK_FILE, json.dumps({**other, "expires_unix": now - 1}).encode())  # its owner stopped renewing
-    barrier = threading.Barrier(2)
-    outcome: list = []
-
-    def taker() -> None:
-        barrier.wait()
-        try:
-            outcome.append(acquire_lock(loc, lease_s=30))
-        except StoreError as exc:
-            outcome.append(exc)
-
-    threads = [threading.Thread(target=taker) for _ in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    outcome = _race_for_the_lock(loc)
     leases = [o for o in outcome if isinstance(o, Lease)]
     assert len(leases) == 1, outcome  # the conditional overwrite (If-Match on the ETag read) lets one win
     assert _lock_body(loc)["token"] == leases[0].token

@@ -234,10 +234,10 @@ def _build(
         dtype = np.dtype(np.float64)
     if block_bytes is not None:  # validate the budget even when chunks= decides the size
         channel_block_size(shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
-    size = resolve_channel_chunks(chunks, shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)
-    if chunks is None and isinstance(flux, da.Array) and regular_chunks(flux.chunks[0]):  # whole stored chunks per
-        budget = channel_block_size(shape[0], shape[1], shape[2], dtype.itemsize, block_bytes=block_bytes)  # block
-        size = aligned_channel_block(flux.chunks[0], budget)  # each decoded once
+    if chunks is None and isinstance(flux, da.Array) and regular_chunks(flux.chunks[0]):  # whole stored chunks per block
+        size = aligned_channel_block(flux.chunks[0], channel_block_size(*shape, dtype.itemsize, block_bytes=block_bytes))
+    else:  # equal blocks from the budget, or chunks= as given
+        size = resolve_channel_chunks(chunks, *shape, dtype.itemsize, block_bytes=block_bytes)
     var_attrs = var_attrs or {}
 
     def prepare(name: str, array: Any, is_variance: bool) -> da.Array:
